@@ -1,0 +1,5 @@
+"""Pipeline stages (see :mod:`navscope.pipeline` for the stage interface), in run order."""
+
+from navscope.stages.basic import GpsStage, SensorsStage, TruthStage
+
+ALL = [SensorsStage, GpsStage, TruthStage]
