@@ -17,13 +17,14 @@ import operator
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from xml.sax.saxutils import escape
+from xml.sax.saxutils import escape, quoteattr
 
 import numpy as np
 
 from navscope.errors import UserError
 
 ANGULAR_PREFIXES = ("/heading/", "/walking/")
+DATA_COMPONENTS = ("Scalars:scalars", "Points3D:positions", "GeoPoints:positions")
 
 
 class CheckError(Exception):
@@ -87,20 +88,28 @@ class RrdData:
         return self._cache[entity]
 
     def _load(self, entity: str) -> Series | None:
+        import pyarrow as pa
         import pyarrow.compute as pc
 
         if entity not in self.entities:
             return None
-        col = f"{entity}:Scalars:scalars"
         for index in ("time", None):
             tbl = self.store.reader(index=index, contents=entity).to_arrow_table()
-            if col not in tbl.column_names or tbl.num_rows == 0:
+            col = next((f"{entity}:{c}" for c in DATA_COMPONENTS
+                        if f"{entity}:{c}" in tbl.column_names), None)
+            if col is None or tbl.num_rows == 0:
                 continue
             cells = tbl.column(col)
             mask = np.asarray(pc.is_valid(cells).to_numpy(zero_copy_only=False), bool)
             lengths = np.asarray(pc.list_value_length(cells).fill_null(0).to_numpy(), int)
-            flat = np.asarray(pc.list_flatten(cells).to_numpy(zero_copy_only=False), float)
-            width = int(lengths[mask].max()) if mask.any() else 1
+            flat = pc.list_flatten(cells)
+            width = 1
+            while pa.types.is_fixed_size_list(flat.type) or pa.types.is_list(flat.type):
+                width = flat.type.list_size if pa.types.is_fixed_size_list(flat.type) else 1
+                flat = pc.list_flatten(flat)
+            flat = np.asarray(flat.to_numpy(zero_copy_only=False), float)
+            if width == 1 and mask.any():
+                width = int(lengths[mask].max())
             values = flat.reshape(-1, width) if width > 1 else flat
             t = None
             if index == "time":
@@ -376,9 +385,9 @@ def write_junit(results: list[CheckResult], path: str | Path) -> None:
     n_fail = sum(not r.passed for r in results)
     cases = []
     for r in results:
-        body = "" if r.passed else f'<failure message="{escape(r.detail, {chr(34): "&quot;"})}">' \
-                                   f"{escape(r.expr)}</failure>"
-        cases.append(f'  <testcase classname="navscope.checks" name="{escape(r.name)}">{body}'
+        body = "" if r.passed else f"<failure message={quoteattr(r.detail)}>{escape(r.expr)}" \
+                                   "</failure>"
+        cases.append(f'  <testcase classname="navscope.checks" name={quoteattr(r.name)}>{body}'
                      "</testcase>")
     xml = (f'<?xml version="1.0" encoding="utf-8"?>\n<testsuite name="navscope" '
            f'tests="{len(results)}" failures="{n_fail}">\n' + "\n".join(cases) +

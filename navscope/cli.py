@@ -22,7 +22,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMANDS:
         try:
-            module = importlib.import_module(f"navscope.commands.{name.replace('import', 'import_')}")
+            module_name = "import_" if name == "import" else name
+            module = importlib.import_module(f"navscope.commands.{module_name}")
         except ModuleNotFoundError as exc:
             if exc.name and exc.name.startswith("navscope.commands."):
                 continue  # command not built yet: it does not exist rather than being a stub

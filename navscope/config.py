@@ -1,4 +1,6 @@
-"""Estimator settings: ``--config FILE.toml`` and ``--set section.key=value`` (docs/configuration.md).
+"""Estimator settings: ``--config FILE.toml`` and ``--set section.key=value``.
+
+See docs/configuration.md.
 
 Each pipeline stage owns one section, described by a settings dataclass; its fields (with
 defaults, units in their names) are the only keys accepted. Values of ``--set`` are parsed as TOML
@@ -69,4 +71,5 @@ def build(settings_cls: type, section: str, values: dict) -> Any:
 def check_sections(overrides: dict, known: set[str]) -> None:
     unknown = sorted(set(overrides) - known)
     if unknown:
-        raise UserError(f"unknown settings section {unknown[0]!r} (valid: {', '.join(sorted(known))})")
+        raise UserError(f"unknown settings section {unknown[0]!r} "
+                        f"(valid: {', '.join(sorted(known))})")

@@ -1,4 +1,7 @@
-"""User-facing errors: one clear line and a non-zero exit, never a traceback (``--debug`` shows it)."""
+"""User-facing errors: one clear line and a non-zero exit, never a traceback.
+
+``--debug`` shows the traceback.
+"""
 
 
 class UserError(Exception):

@@ -81,8 +81,8 @@ class RerunSink:
         if len(lat_lon_deg) == 0:
             return
         if color is not None:
-            self.rec.log(entity, rr.GeoPoints.from_fields(colors=[color], radii=rr.Radius.ui_points(4)),
-                         static=True)
+            self.rec.log(entity, rr.GeoPoints.from_fields(
+                colors=[color], radii=rr.Radius.ui_points(4)), static=True)
         self.rec.send_columns(entity, indexes=_time(t_ns),
                               columns=rr.GeoPoints.columns(positions=lat_lon_deg))
         self.entities.add(entity)
