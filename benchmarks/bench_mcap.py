@@ -1,0 +1,65 @@
+"""MCAP write and bulk read of one hour of 100 Hz IMU data (DESIGN.md budget: read <= 1 s).
+
+Run: ``python benchmarks/bench_mcap.py [--hours H] [--repeat N]``. Also measures, in the same
+run and on the same file, mcap-ros2-support's per-message decoder for the ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from recorders import messages as m
+from recorders.mcap_io import Recording, RecordingWriter
+
+
+def _stats(xs):
+    return f"median {statistics.median(xs):.3f} s, min {min(xs):.3f}, max {max(xs):.3f}"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--hours", type=float, default=1.0)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--peer", action="store_true", help="also time mcap_ros2 per-message decode")
+    args = ap.parse_args()
+    n = int(args.hours * 3600 * 100)
+    rng = np.random.default_rng(0)
+    cols = {"stamp_ns": 1_700_000_000_000_000_000 + np.arange(n, dtype=np.int64) * 10_000_000,
+            "accel_mps2": rng.normal(size=(n, 3)), "gyro_radps": rng.normal(size=(n, 3))}
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "imu.mcap"
+        writes, reads = [], []
+        for _ in range(args.repeat):
+            path.unlink(missing_ok=True)
+            t0 = time.perf_counter()
+            with RecordingWriter(path, flush_interval_s=None) as w:
+                w.write_columns("/imu", m.Imu, cols)
+            writes.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            got = Recording(path).read_columns("/imu")
+            reads.append(time.perf_counter() - t0)
+            assert len(got["stamp_ns"]) == n
+        size_mb = os.path.getsize(path) / 1e6
+        print(f"{n} IMU samples ({args.hours:g} h at 100 Hz), file {size_mb:.1f} MB")
+        print(f"write: {_stats(writes)}  ({n / statistics.median(writes) / 1e3:.0f} k msg/s)")
+        print(f"bulk read: {_stats(reads)}  (budget <= 1 s per hour) "
+              f"{'OK' if statistics.median(reads) <= args.hours else 'OVER BUDGET'}")
+        if args.peer:
+            from mcap_ros2.reader import read_ros2_messages
+
+            t0 = time.perf_counter()
+            count = sum(1 for _ in read_ros2_messages(str(path), topics=["/imu"]))
+            peer = time.perf_counter() - t0
+            print(f"mcap_ros2 per-message decode: {peer:.2f} s for {count} messages "
+                  f"-> navscope bulk read is {peer / statistics.median(reads):.0f}x faster")
+
+
+if __name__ == "__main__":
+    main()
