@@ -289,7 +289,8 @@ def parse_configuration(payload: bytes) -> MtConfiguration | None:
     for k in range(n):
         b = payload[98 + 20 * k : 118 + 20 * k]
         devices.append(MtDeviceConfig(int.from_bytes(b[0:4], "big"), int.from_bytes(b[4:6], "big"),
-                                      int.from_bytes(b[6:8], "big"), int.from_bytes(b[8:12], "big")))
+                                      int.from_bytes(b[6:8], "big"),
+                                      int.from_bytes(b[8:12], "big")))
     return MtConfiguration(master, period, skip, date, time, devices)
 
 

@@ -453,7 +453,8 @@ class NmeaDecoder:
                 ctype = 2
         if ctype == 0 and not math.isnan(hdop):
             vh = (hdop * self.uere_m) ** 2 / 2.0
-            vv = (vdop * self.uere_m) ** 2 if not math.isnan(vdop) else (2 * hdop * self.uere_m) ** 2
+            v_dop = vdop if not math.isnan(vdop) else 2.0 * hdop
+            vv = (v_dop * self.uere_m) ** 2
             cov[0], cov[4], cov[8] = vh, vh, vv
             ctype = 1
         return NavSatFix(stamp, lat, lon, h, status, tuple(cov), ctype)
@@ -481,7 +482,7 @@ class NmeaDecoder:
         q = GpsQuality(stamp)
         used: set[tuple[str, int]] = set()
         used_count = 0
-        for talker, d in zip(ep.gsa_talkers, ep.gsa):
+        for talker, d in zip(ep.gsa_talkers, ep.gsa, strict=False):
             if len(d) < 17:
                 continue
             mode = _i(d[1], 1)

@@ -546,7 +546,7 @@ def decode_mtdata2(payload: bytes) -> MtData2Packet:
         off += 3 + size
         if len(data) < size:
             pkt.bad_items += 1
-            break
+            return pkt
         typ = xdi & 0xFFF0
         if typ in _FLOAT_FIELDS:
             name, count = _FLOAT_FIELDS[typ]
@@ -579,7 +579,7 @@ def decode_mtdata2(payload: bytes) -> MtData2Packet:
                                           retransmitted=bool(xdi & 1))
         else:
             pkt.unknown.append((xdi, bytes(data)))
-    if off != n:
+    if off != n:  # 1-2 trailing bytes: not even an item header
         pkt.bad_items += 1
     return pkt
 

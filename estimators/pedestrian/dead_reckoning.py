@@ -1,0 +1,483 @@
+"""PNS dead reckoning and walking direction (thesis §3.5.1, §3.5.3–3.5.5, §6.3.2).
+
+Dead reckoning: ``N_{k+1} = N_k + d_k·cos ψ_k``, ``E_{k+1} = E_k + d_k·sin ψ_k`` with
+``d_k = v_k·(t_{k+1} − t_k)`` (m), ψ the walking azimuth (rad, from north clockwise).
+
+Constrained mode (device fixed on the body): ψ = device heading + constant device-to-walking
+offset, the offset estimated from the GPS course while walking (circular mean,
+:func:`estimate_heading_offset`).
+
+Unconstrained mode (device moving relative to the walker, §3.5.4) — method chosen here:
+
+1. project the specific force into NED with the device attitude (quaternion body→NED, (w,x,y,z)):
+   horizontal ``a_N, a_E`` and vertical up ``a_U = −(f_D + g)``;
+2. demodulate every channel at the local step frequency f (phase ``φ_k = 2π Σ f/fs``) and average
+   over a window (a lock-in amplifier, window means removed): complex amplitudes ``Z_N, Z_E, Z_U``
+   of the step-frequency component. Lateral sway is at the stride frequency f/2 and drops out;
+3. the principal horizontal direction of that component, ``θ = ½·atan2(2·Re(Z_N Z_E*),
+   |Z_N|² − |Z_E|²)`` (axis of the acceleration ellipse), is the walking axis;
+4. 180° ambiguity: in walking (inverted pendulum) the forward acceleration leads the vertical one
+   by a quarter step — it is maximal a quarter period before the vertical peak of heel strike and
+   negative (braking) after it. With ``Z_F`` the amplitude along θ, ``Im(Z_F·Z_U*) > 0`` for the
+   forward sense; otherwise θ + π (``forward_leads_vertical=False`` flips the convention);
+5. the device-to-walking offset ``wrap(θ − ψ_device)`` (device heading averaged over the same
+   window) is averaged (circular running mean) since the last detected device move, and the
+   walking azimuth is ``ψ_device + offset``: the gyro-stable heading follows turns immediately
+   while the offset absorbs the noise of the acceleration estimate;
+6. device moves: the gravity direction in the body frame (1 s mean of the specific force) turns by
+   more than ``move_tilt_deg`` within ``move_compare_s``, or the current offset departs from the
+   running offset by more than ``move_offset_deg`` — the device-to-walker relation jumped; the
+   offset average restarts after ``offset_settle_s``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimators import frames
+
+from .speed_model import LinearSpeedModel, SpeedClassTable
+from .step_frequency import (
+    DEFAULT_BAND_HZ,
+    _parabolic_offset,
+    cumsum0,
+    sliding_periodogram_frequency,
+    window_bounds,
+)
+
+GRAVITY_MPS2 = 9.80665
+
+
+# --------------------------------------------------------------------------- dead reckoning
+def dead_reckon(time_s, speed_mps, azimuth_rad, north0_m: float = 0.0, east0_m: float = 0.0
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Positions (m) at every epoch from speed (m/s) and walking azimuth (rad) (§3.5.1)."""
+    t = np.asarray(time_s, float)
+    v = np.asarray(speed_mps, float)
+    psi = np.asarray(azimuth_rad, float)
+    d = v[:-1] * np.diff(t)
+    north = north0_m + cumsum0(d * np.cos(psi[:-1]))
+    east = east0_m + cumsum0(d * np.sin(psi[:-1]))
+    return north, east
+
+
+def dead_reckon_steps(step_length_m, azimuth_rad, north0_m: float = 0.0, east0_m: float = 0.0
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Step-tagged dead reckoning: one position per step (first = start), m."""
+    d = np.asarray(step_length_m, float)
+    psi = np.asarray(azimuth_rad, float)
+    return north0_m + cumsum0(d * np.cos(psi)), east0_m + cumsum0(d * np.sin(psi))
+
+
+def circular_mean_rad(angles_rad, weights=None) -> tuple[float, float]:
+    """Circular mean (rad, [−π, π)) and circular standard deviation ``sqrt(−2 ln R)`` (rad)."""
+    a = np.asarray(angles_rad, float)
+    w = np.ones_like(a) if weights is None else np.asarray(weights, float)
+    ok = np.isfinite(a) & np.isfinite(w)
+    if not np.any(ok):
+        return float("nan"), float("nan")
+    c = np.sum(w[ok] * np.cos(a[ok])) / np.sum(w[ok])
+    s = np.sum(w[ok] * np.sin(a[ok])) / np.sum(w[ok])
+    r = min(math.hypot(c, s), 1.0)
+    std = math.sqrt(max(-2 * math.log(max(r, 1e-300)), 0.0))
+    return float(frames.wrap_rad(math.atan2(s, c))), float(std)
+
+
+def estimate_heading_offset(gps_course_rad, device_heading_rad, gps_speed_mps=None,
+                            walking=None, min_speed_mps: float = 0.5) -> tuple[float, float, int]:
+    """Constant device-to-walking offset ``wrap(course − device heading)`` (rad) from GPS course
+    while walking (speed ≥ ``min_speed_mps``): circular mean, circular std (rad), epochs used."""
+    off = frames.wrap_rad(np.asarray(gps_course_rad, float) - np.asarray(device_heading_rad, float))
+    sel = np.isfinite(off)
+    if gps_speed_mps is not None:
+        sel &= np.asarray(gps_speed_mps, float) >= min_speed_mps
+    if walking is not None:
+        sel &= np.asarray(walking, bool)
+    mean, std = circular_mean_rad(off[sel])
+    return mean, std, int(np.count_nonzero(sel))
+
+
+# --------------------------------------------------------------------------- walking direction
+@dataclass
+class PnsSettings:
+    """Settings of :class:`PnsNavigator` / :func:`pns_batch` (window lengths in s)."""
+
+    window_s: float = 2.0  # speed-model features and FREQ window (causal)
+    band_hz: tuple[float, float] = DEFAULT_BAND_HZ
+    walking_window_s: float = 1.0
+    walking_variance_min_m2ps4: float = 0.25
+    unconstrained: bool = False
+    direction_window_s: float = 2.0
+    forward_leads_vertical: bool = True
+    tilt_window_s: float = 1.0
+    move_compare_s: float = 1.0
+    move_tilt_deg: float = 20.0
+    move_offset_deg: float = 45.0
+    move_holdoff_s: float = 2.0
+    offset_settle_s: float = 1.0
+    offset_min_s: float = 2.0  # before this much averaged offset, use the raw direction
+    gravity_mps2: float = GRAVITY_MPS2
+
+
+def _nav_accel(specific_force_frd_mps2, quat_b2n_wxyz, gravity_mps2):
+    """(N, E, Up) acceleration (m/s²) from FRD specific force and the body→NED quaternion."""
+    f_n = frames.quat_rotate(np.asarray(quat_b2n_wxyz, float),
+                             np.asarray(specific_force_frd_mps2, float))
+    return np.stack([f_n[..., 0], f_n[..., 1], -(f_n[..., 2] + gravity_mps2)], axis=-1)
+
+
+def _direction_from_amplitudes(z_n, z_e, z_u, forward_leads_vertical=True):
+    """Walking axis, sign-resolved (rad), and the two quality figures (linearity ∈ [0, 1],
+    phase-sign coherence ∈ [−1, 1]) from step-frequency complex amplitudes (module doc, 3–4)."""
+    c_nn = np.abs(z_n) ** 2
+    c_ee = np.abs(z_e) ** 2
+    c_ne = np.real(z_n * np.conj(z_e))
+    theta = 0.5 * np.arctan2(2 * c_ne, c_nn - c_ee)
+    z_f = np.cos(theta) * z_n + np.sin(theta) * z_e
+    cross = z_f * np.conj(z_u)
+    s = np.imag(cross)
+    if not forward_leads_vertical:
+        s = -s
+    theta = np.where(s < 0, theta + np.pi, theta)
+    tr = c_nn + c_ee
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lam = np.sqrt((c_nn - c_ee) ** 2 + 4 * c_ne**2)
+        linearity = np.where(tr > 0, lam / tr, 0.0)
+        coherence = np.where(np.abs(cross) > 0, np.abs(s) / np.abs(cross), 0.0)
+    return frames.wrap_rad(theta), linearity, coherence
+
+
+@dataclass(frozen=True)
+class WalkingDirection:
+    """Per-sample unconstrained walking-direction estimate (rad) and its quality figures."""
+
+    azimuth_rad: np.ndarray
+    linearity: np.ndarray
+    coherence: np.ndarray
+
+
+def walking_direction(specific_force_frd_mps2, quat_b2n_wxyz, sample_rate_hz: float,
+                      step_freq_hz, window_s: float = 2.0, centred: bool = False,
+                      forward_leads_vertical: bool = True,
+                      gravity_mps2: float = GRAVITY_MPS2) -> WalkingDirection:
+    """Raw unconstrained walking direction at every sample (module doc, steps 1–4)."""
+    acc = _nav_accel(specific_force_frd_mps2, quat_b2n_wxyz, gravity_mps2)
+    n = acc.shape[0]
+    f = np.asarray(step_freq_hz, float)
+    f = np.where(np.isfinite(f), f, 0.0)
+    phase = 2 * np.pi * np.cumsum(f) / sample_rate_hz
+    ph = np.exp(-1j * phase)
+    lo, hi = window_bounds(n, max(int(round(window_s * sample_rate_hz)), 2), centred)
+    cnt = (hi - lo).astype(float)
+    s_ph = cumsum0(ph)
+    sum_ph = s_ph[hi] - s_ph[lo]
+    z = []
+    for c in range(3):
+        x = acc[:, c] - acc[:, c].mean()
+        sx = cumsum0(x)
+        m = (sx[hi] - sx[lo]) / cnt
+        sz = cumsum0(x * ph)
+        z.append(((sz[hi] - sz[lo]) - m * sum_ph) / cnt)
+    az, lin, coh = _direction_from_amplitudes(*z, forward_leads_vertical)
+    return WalkingDirection(az, lin, coh)
+
+
+class OffsetTracker:
+    """Device-to-walking offset: circular running mean since the last device move, with move
+    detection (module doc, steps 5–6). Scalar streaming object, shared by batch and streaming."""
+
+    def __init__(self, sample_rate_hz: float, settings: PnsSettings):
+        self.s = settings
+        self.fs = sample_rate_hz
+        self.sum_c = 0.0
+        self.sum_s = 0.0
+        self.count = 0
+        self.settle_left = 0
+        self.holdoff_left = 0
+        self.offset_rad = float("nan")
+        self.moves = 0
+
+    def update(self, raw_offset_rad: float, tilt_change_rad: float, walking: bool) -> bool:
+        """Feed one raw offset (rad) and the body-gravity turn (rad) over ``move_compare_s``;
+        returns True when a device move is detected at this sample."""
+        s = self.s
+        moved = False
+        if self.holdoff_left > 0:
+            self.holdoff_left -= 1
+        elif walking and math.isfinite(raw_offset_rad):
+            jump = (self.count >= s.offset_min_s * self.fs
+                    and abs(frames.wrap_rad(raw_offset_rad - self.offset_rad))
+                    > math.radians(s.move_offset_deg))
+            if tilt_change_rad > math.radians(s.move_tilt_deg) or jump:
+                moved = True
+                self.moves += 1
+                self.sum_c = self.sum_s = 0.0
+                self.count = 0
+                self.offset_rad = float("nan")
+                self.settle_left = int(s.offset_settle_s * self.fs)
+                self.holdoff_left = int(s.move_holdoff_s * self.fs)
+        if self.settle_left > 0:
+            self.settle_left -= 1
+        elif walking and math.isfinite(raw_offset_rad):
+            self.sum_c += math.cos(raw_offset_rad)
+            self.sum_s += math.sin(raw_offset_rad)
+            self.count += 1
+            self.offset_rad = math.atan2(self.sum_s, self.sum_c)
+        return moved
+
+    def azimuth_rad(self, device_heading_rad: float, raw_azimuth_rad: float) -> float:
+        """Walking azimuth: device heading + averaged offset once established, else the raw."""
+        if self.count >= self.s.offset_min_s * self.fs and math.isfinite(self.offset_rad):
+            return float(frames.wrap_rad(device_heading_rad + self.offset_rad))
+        return raw_azimuth_rad
+
+
+def _circular_window_mean(angle_rad, lo, hi):
+    sc, ss = cumsum0(np.cos(angle_rad)), cumsum0(np.sin(angle_rad))
+    return np.arctan2(ss[hi] - ss[lo], sc[hi] - sc[lo])
+
+
+def _tilt_change(specific_force_frd_mps2, sample_rate_hz, settings):
+    """Angle (rad) between the body-frame gravity direction (mean specific force over
+    ``tilt_window_s``, causal) now and ``move_compare_s`` earlier."""
+    f = np.asarray(specific_force_frd_mps2, float)
+    n = f.shape[0]
+    lo, hi = window_bounds(n, max(int(round(settings.tilt_window_s * sample_rate_hz)), 1), False)
+    s_f = cumsum0(f, axis=0)
+    g = s_f[hi] - s_f[lo]
+    g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
+    lag = max(int(round(settings.move_compare_s * sample_rate_hz)), 1)
+    prev = g[np.maximum(np.arange(n) - lag, 0)]
+    return np.arccos(np.clip(np.einsum("ij,ij->i", g, prev), -1.0, 1.0))
+
+
+@dataclass(frozen=True)
+class UnconstrainedDirection:
+    """Walking azimuth (rad) of the unconstrained mode, the raw estimate, offset and moves."""
+
+    azimuth_rad: np.ndarray
+    raw_azimuth_rad: np.ndarray
+    offset_rad: np.ndarray
+    move_indices: np.ndarray
+
+
+def unconstrained_walking_azimuth(specific_force_frd_mps2, quat_b2n_wxyz, sample_rate_hz: float,
+                                  step_freq_hz, walking, device_heading_rad=None,
+                                  settings: PnsSettings | None = None) -> UnconstrainedDirection:
+    """Batch unconstrained walking azimuth (module doc, steps 1–6), causal like the streaming
+    :class:`PnsNavigator`. ``device_heading_rad`` defaults to the EASR heading of the quaternion."""
+    s = settings or PnsSettings()
+    q = np.asarray(quat_b2n_wxyz, float)
+    if device_heading_rad is None:
+        device_heading_rad = np.deg2rad(frames.device_heading_deg(q))
+    psi_dev = np.asarray(device_heading_rad, float)
+    wd = walking_direction(specific_force_frd_mps2, q, sample_rate_hz, step_freq_hz,
+                           s.direction_window_s, False, s.forward_leads_vertical, s.gravity_mps2)
+    n = psi_dev.size
+    lo, hi = window_bounds(n, max(int(round(s.direction_window_s * sample_rate_hz)), 2), False)
+    psi_dev_win = _circular_window_mean(psi_dev, lo, hi)
+    raw_off = frames.wrap_rad(wd.azimuth_rad - psi_dev_win)
+    tilt = _tilt_change(specific_force_frd_mps2, sample_rate_hz, s)
+    tracker = OffsetTracker(sample_rate_hz, s)
+    az = np.empty(n)
+    off = np.empty(n)
+    moves = []
+    walk = np.asarray(walking, bool)
+    raw_off_l, tilt_l, walk_l = raw_off.tolist(), tilt.tolist(), walk.tolist()
+    psi_l, raw_az_l = psi_dev.tolist(), wd.azimuth_rad.tolist()
+    for k in range(n):
+        if tracker.update(raw_off_l[k], tilt_l[k], walk_l[k]):
+            moves.append(k)
+        az[k] = tracker.azimuth_rad(psi_l[k], raw_az_l[k])
+        off[k] = tracker.offset_rad
+    return UnconstrainedDirection(az, wd.azimuth_rad, off, np.asarray(moves, int))
+
+
+# --------------------------------------------------------------------------- navigator
+SpeedModel = LinearSpeedModel | SpeedClassTable
+
+
+@dataclass(frozen=True)
+class PnsOutput:
+    """Navigator output at one epoch (position before integrating this epoch's step)."""
+
+    time_s: float
+    north_m: float
+    east_m: float
+    speed_mps: float
+    walking_azimuth_rad: float
+    step_freq_hz: float
+    walking: bool
+    device_moved: bool
+
+
+class PnsNavigator:
+    """Streaming PNS (§3.5.5, §6.3: speed model every sample over a causal window, walking by the
+    variance threshold). ``update`` takes one IMU sample: FRD specific force (m/s²), the device
+    attitude quaternion body→NED (needed in unconstrained mode) and/or the device heading (rad,
+    e.g. the attitude filter's; defaults to the quaternion's EASR heading).
+
+    Constrained: azimuth = device heading + ``heading_offset_rad``. Unconstrained
+    (``settings.unconstrained``): :class:`OffsetTracker` on the acceleration-derived direction.
+    """
+
+    def __init__(self, sample_rate_hz: float, speed_model: SpeedModel,
+                 settings: PnsSettings | None = None, north0_m: float = 0.0,
+                 east0_m: float = 0.0, heading_offset_rad: float = 0.0):
+        self.s = settings or PnsSettings()
+        self.fs = float(sample_rate_hz)
+        self.speed_model = speed_model
+        self.heading_offset_rad = float(heading_offset_rad)
+        self.north_m, self.east_m = float(north0_m), float(east0_m)
+        self.n_feat = max(int(round(self.s.window_s * self.fs)), 2)
+        self.n_walk = max(int(round(self.s.walking_window_s * self.fs)), 1)
+        self.n_dir = max(int(round(self.s.direction_window_s * self.fs)), 2)
+        self.n_tilt = max(int(round(self.s.tilt_window_s * self.fs)), 1)
+        self.lag_tilt = max(int(round(self.s.move_compare_s * self.fs)), 1)
+        self.grid_hz = np.arange(self.s.band_hz[0], self.s.band_hz[1] + 0.5 * self._grid_step(),
+                                 self._grid_step())
+        self.phasor = np.exp(-2j * np.pi * np.outer(self.grid_hz, np.arange(self.n_feat))
+                             / self.fs)
+        self.buf_a = deque(maxlen=self.n_feat)
+        self.buf_dir = deque(maxlen=self.n_dir)  # (acc N, E, U, phasor, device heading)
+        self.buf_f = deque(maxlen=self.n_tilt)
+        self.tilt_hist = deque(maxlen=self.lag_tilt + 1)
+        self.phase_rad = 0.0
+        self.first = True
+        self.tracker = OffsetTracker(self.fs, self.s)
+        self.prev: tuple[float, float, float] | None = None  # (time, speed, azimuth)
+
+    def _grid_step(self) -> float:
+        return min(0.4 / self.s.window_s, 0.2)
+
+    def _frequency(self, a: np.ndarray) -> float:
+        y = a - a.mean()
+        n = y.size
+        x = self.phasor[:, :n] @ y
+        p = (x.real**2 + x.imag**2) / n
+        i = int(np.argmax(p))
+        if p[i] <= 0:
+            return float("nan")
+        if 0 < i < p.size - 1:
+            off = float(_parabolic_offset(np.log(max(p[i - 1], 1e-300)), np.log(p[i]),
+                                          np.log(max(p[i + 1], 1e-300))))
+        else:
+            off = 0.0
+        return float(self.grid_hz[i] + off * (self.grid_hz[1] - self.grid_hz[0]))
+
+    def update(self, time_s: float, specific_force_frd_mps2, quat_b2n_wxyz=None,
+               device_heading_rad: float | None = None) -> PnsOutput:
+        s = self.s
+        f_b = np.asarray(specific_force_frd_mps2, float)
+        # integrate the previous epoch (rectangle rule, as dead_reckon)
+        if self.prev is not None:
+            t0, v0, psi0 = self.prev
+            d = v0 * (time_s - t0)
+            self.north_m += d * math.cos(psi0)
+            self.east_m += d * math.sin(psi0)
+        north, east = self.north_m, self.east_m
+        self.buf_a.append(math.sqrt(float(f_b @ f_b)))
+        a = np.fromiter(self.buf_a, float)
+        mean = float(a.mean())
+        std = float(a.std())
+        a_w = a[-self.n_walk:]
+        walking = float(a_w.var()) > s.walking_variance_min_m2ps4
+        freq = self._frequency(a)
+        v = float(self.speed_model.speed_mps([mean], [freq], [std])[0])
+        v = v if walking and math.isfinite(v) else 0.0
+        if device_heading_rad is None:
+            if quat_b2n_wxyz is None:
+                raise ValueError("need the device heading or the attitude quaternion")
+            device_heading_rad = math.radians(float(frames.device_heading_deg(
+                np.asarray(quat_b2n_wxyz, float))))
+        moved = False
+        if s.unconstrained:
+            if quat_b2n_wxyz is None:
+                raise ValueError("unconstrained mode needs the attitude quaternion")
+            psi, moved = self._unconstrained(f_b, np.asarray(quat_b2n_wxyz, float),
+                                             float(device_heading_rad), freq, walking)
+        else:
+            psi = float(frames.wrap_rad(device_heading_rad + self.heading_offset_rad))
+        self.prev = (float(time_s), v, psi)
+        return PnsOutput(float(time_s), north, east, v, psi, freq, walking, moved)
+
+    def _unconstrained(self, f_b, q, psi_dev, freq, walking) -> tuple[float, bool]:
+        s = self.s
+        acc = _nav_accel(f_b, q, s.gravity_mps2)
+        self.phase_rad += 2 * math.pi * (freq if math.isfinite(freq) else 0.0) / self.fs
+        self.buf_dir.append((acc[0], acc[1], acc[2], complex(math.cos(self.phase_rad),
+                                                             -math.sin(self.phase_rad)),
+                             psi_dev))
+        arr = np.array(self.buf_dir, dtype=complex)
+        ph = arr[:, 3]
+        z = []
+        for c in range(3):
+            x = arr[:, c].real
+            z.append((np.sum(x * ph) - x.mean() * np.sum(ph)) / x.size)
+        raw_az, _, _ = _direction_from_amplitudes(z[0], z[1], z[2], s.forward_leads_vertical)
+        raw_az = float(raw_az)
+        hd = arr[:, 4].real
+        psi_win = math.atan2(float(np.sum(np.sin(hd))), float(np.sum(np.cos(hd))))
+        raw_off = float(frames.wrap_rad(raw_az - psi_win))
+        # tilt change of the body-frame gravity direction
+        self.buf_f.append(f_b)
+        g = np.sum(np.array(self.buf_f), axis=0)
+        g = g / max(float(np.linalg.norm(g)), 1e-12)
+        self.tilt_hist.append(g)
+        g_prev = self.tilt_hist[0]  # lag_tilt samples ago (the first sample until then)
+        tilt = math.acos(max(-1.0, min(1.0, float(g @ g_prev))))
+        moved = self.tracker.update(raw_off, tilt, walking)
+        return self.tracker.azimuth_rad(psi_dev, raw_az), moved
+
+
+@dataclass(frozen=True)
+class PnsTrack:
+    """Batch PNS output arrays (per IMU sample)."""
+
+    time_s: np.ndarray
+    north_m: np.ndarray
+    east_m: np.ndarray
+    speed_mps: np.ndarray
+    walking_azimuth_rad: np.ndarray
+    step_freq_hz: np.ndarray
+    walking: np.ndarray
+    move_indices: np.ndarray
+
+
+def pns_batch(time_s, specific_force_frd_mps2, speed_model: SpeedModel, sample_rate_hz: float,
+              quat_b2n_wxyz=None, device_heading_rad=None, settings: PnsSettings | None = None,
+              north0_m: float = 0.0, east0_m: float = 0.0, heading_offset_rad: float = 0.0
+              ) -> PnsTrack:
+    """Batch form of :class:`PnsNavigator` (same causal windows, same results), vectorised."""
+    from .features import accel_norm_mps2, time_window_features
+    from .steps import sliding_variance
+
+    s = settings or PnsSettings()
+    t = np.asarray(time_s, float)
+    f_b = np.asarray(specific_force_frd_mps2, float)
+    a = accel_norm_mps2(f_b)
+    feat = time_window_features(a, sample_rate_hz, s.window_s, False, with_freq=False)
+    freq = sliding_periodogram_frequency(a, sample_rate_hz, s.window_s, False, s.band_hz)
+    walking = sliding_variance(a, sample_rate_hz, s.walking_window_s) > s.walking_variance_min_m2ps4
+    v = speed_model.speed_mps(feat.mean_mps2, freq, feat.rms1_mps2)
+    v = np.where(walking & np.isfinite(v), v, 0.0)
+    if device_heading_rad is None:
+        if quat_b2n_wxyz is None:
+            raise ValueError("need the device heading or the attitude quaternion")
+        device_heading_rad = np.deg2rad(frames.device_heading_deg(np.asarray(quat_b2n_wxyz)))
+    psi_dev = np.asarray(device_heading_rad, float)
+    moves = np.empty(0, int)
+    if s.unconstrained:
+        if quat_b2n_wxyz is None:
+            raise ValueError("unconstrained mode needs the attitude quaternion")
+        u = unconstrained_walking_azimuth(f_b, quat_b2n_wxyz, sample_rate_hz, freq, walking,
+                                          psi_dev, s)
+        psi, moves = u.azimuth_rad, u.move_indices
+    else:
+        psi = frames.wrap_rad(psi_dev + heading_offset_rad)
+    north, east = dead_reckon(t, v, psi, north0_m, east0_m)
+    return PnsTrack(t, north, east, v, psi, freq, walking, moves)
