@@ -1,0 +1,322 @@
+"""Tests of the drift-free attitude filter (IKF → EASR → HKF + MIM), on the project simulator
+(estimators.sim: pocket walk, drive) and on small synthetic motions (tests/attitude_synth.py).
+
+Accuracy is asserted against truth *and* consistency (normalised heading error RMS in
+[0.5, 2]); interference detection is scored per sample against the simulator's disturbance
+intervals, including the rotation-only mismatch case (reported, not detectable).
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+import pytest
+
+from estimators import frames as fr
+from estimators.attitude import filter as af
+from estimators.attitude.leveling import initial_attitude_quat
+from estimators.attitude.magcal import fit_hard_iron_with_attitude
+from estimators.attitude.strapdown import estimate_static_gyro_bias, integrate_gyro
+from tests.attitude_synth import B_TOTAL_T, DECL_DEG, DIP_DEG, heading_error_deg, make_motion
+
+LAT0 = math.radians(43.6)
+FIELD_NED_T = B_TOTAL_T * np.array(
+    [
+        math.cos(math.radians(DIP_DEG)) * math.cos(math.radians(DECL_DEG)),
+        math.cos(math.radians(DIP_DEG)) * math.sin(math.radians(DECL_DEG)),
+        math.sin(math.radians(DIP_DEG)),
+    ]
+)
+
+
+def _rms(x):
+    return float(np.sqrt(np.nanmean(np.square(x))))
+
+
+@lru_cache(maxsize=4)
+def _sim_walk(seed: int, kind: str = "pocket", duration_s: float = 240.0):
+    sim = pytest.importorskip("estimators.sim.pedestrian")
+    from estimators.sim.imu_model import ImuSettings, simulate_imu
+    from estimators.sim.mag_model import MagSettings, simulate_mag
+    from estimators.sim.placement import PlacementSettings, simulate_placement
+
+    rng = np.random.default_rng(seed)
+    walk = sim.simulate_walk(sim.WalkSettings(duration_s=duration_s), rng)
+    dev = simulate_placement(walk, PlacementSettings(kind=kind), rng, LAT0, 150.0)
+    imu = simulate_imu(dev, ImuSettings(), rng)
+    times = tuple(np.arange(60.0, duration_s - 30.0, 60.0))
+    mag = simulate_mag(dev, FIELD_NED_T, MagSettings(disturbance_times_s=times), rng)
+    return dev, imu, mag
+
+
+def _calibrate_from_turn(t, gyro, accel, mag, end_s=24.0):
+    """Application-side pipeline: static bias + levelling at rest, strapdown over the
+    calibration turn, attitude-aided hard-iron fit (no truth used)."""
+    sb = estimate_static_gyro_bias(t, gyro, accel)
+    assert sb is not None
+    rest = t < sb.rest_end_s
+    q0 = initial_attitude_quat(accel[rest].mean(axis=0))
+    sel = t < end_s
+    q = integrate_gyro(t[sel], gyro[sel], q0, sb.gyro_bias_frd_radps)
+    return fit_hard_iron_with_attitude(mag[sel], q, B_TOTAL_T, DIP_DEG)
+
+
+class _TruthCal:
+    """The simulator's own hard/soft iron: isolates the filter from the calibration (which
+    test_magcal and the pipeline test below cover)."""
+
+    def __init__(self, mag):
+        self.hard_iron_frd_T = mag.hard_iron_frd_T
+        self.soft_iron_correction = np.linalg.inv(mag.soft_iron)
+
+
+def _settings(cal, **kw):
+    return af.Settings(
+        mag_hard_iron_frd_T=tuple(cal.hard_iron_frd_T),
+        mag_soft_iron_correction=tuple(np.asarray(cal.soft_iron_correction).ravel()),
+        reference_field_T=B_TOTAL_T,
+        reference_dip_deg=DIP_DEG,
+        declination_deg=DECL_DEG,
+        gravity_mps2=9.8046,
+        **kw,
+    )
+
+
+def _run_sim(seed):
+    dev, imu, mag = _sim_walk(seed)
+    t = imu.time_s
+    res = af.run_attitude_filter(t, imu.gyro_frd_radps, imu.accel_frd_mps2, mag.mag_frd_T,
+                                 _settings(_TruthCal(mag)))
+    truth = fr.device_heading_deg(dev.quat_nb_wxyz)
+    scored = t >= 10.0
+    return res, truth, mag, scored, imu
+
+
+def test_pocket_walk_sim_accuracy_consistency_and_detection():
+    res, truth, mag, scored, imu = _run_sim(3)
+    err = heading_error_deg(res.heading_deg, truth)[scored]
+    kind = mag.disturbance_kind[scored]
+    assert _rms(err) < 3.0
+    assert abs(np.mean(err)) < 2.0
+    assert np.percentile(np.abs(err), 99) < 8.0
+    nees = _rms(err / res.heading_sigma_deg[scored])
+    assert 0.5 <= nees <= 2.0
+    gyro_err = heading_error_deg(af.gyro_only_heading_deg(imu.time_s, imu.gyro_frd_radps, res),
+                                 truth)[scored]
+    assert _rms(gyro_err) > 2.0 * _rms(err)
+    # magnitude/dip disturbances: detected, the magnetic heading is ruined, the filter is not
+    flags = res.interference_detected[scored]
+    assert flags[kind == 1].mean() >= 0.95
+    assert flags[kind == 0].mean() <= 0.05
+    mag_err = heading_error_deg(res.mag_heading_deg, truth)[scored]
+    assert _rms(mag_err[kind == 1]) >= 10.0
+    assert _rms(err[kind == 1]) <= 3.5
+    # rotation-only disturbances are invisible to magnitude/dip (mismatch case): report effect;
+    # the χ² gate on the magnetic innovation still keeps most of it out
+    assert flags[kind == 2].mean() < 0.05
+    assert _rms(mag_err[kind == 2]) >= 10.0
+    assert _rms(err[kind == 2]) < 0.25 * _rms(mag_err[kind == 2])
+
+
+def test_pocket_walk_sim_at_the_euler_singularity():
+    """Device x along the thigh: |pitch| > 60° nearly all the time (EASR active)."""
+    res, truth, mag, scored, _ = _run_sim(4)
+    assert res.easr_active[scored].mean() > 0.9
+    err = heading_error_deg(res.heading_deg, truth)[scored]
+    assert _rms(err) < 6.0
+    assert np.abs(fr.wrap_deg(np.diff(res.heading_deg[scored]))).max() < 20.0
+    assert res.interference_detected[scored][mag.disturbance_kind[scored] == 1].mean() >= 0.9
+
+
+@pytest.mark.xfail(strict=True, reason="issue 5 target not met yet: pocket-walk heading RMS "
+                   "≤ 1.5° (reached 1.1–2.4° off the singularity, 3.5–7° at it: IKF tilt "
+                   "1–2° amplified by the EASR virtual frame)")
+def test_pocket_walk_issue_target_rms_1_5_deg():
+    worst = 0.0
+    for seed in (3, 4):
+        res, truth, _, scored, _ = _run_sim(seed)
+        worst = max(worst, _rms(heading_error_deg(res.heading_deg, truth)[scored]))
+    assert worst <= 1.5
+
+
+def test_pocket_walk_pipeline_with_data_calibration():
+    """Whole pipeline without truth: static bias, levelling, strapdown over the calibration turn,
+    attitude-aided hard-iron fit, then the filter (soft iron left uncalibrated)."""
+    dev, imu, mag = _sim_walk(4)
+    t = imu.time_s
+    cal = _calibrate_from_turn(t, imu.gyro_frd_radps, imu.accel_frd_mps2, mag.mag_frd_T)
+    assert np.abs(cal.hard_iron_frd_T - mag.hard_iron_frd_T).max() < 0.05 * B_TOTAL_T
+    res = af.run_attitude_filter(t, imu.gyro_frd_radps, imu.accel_frd_mps2, mag.mag_frd_T,
+                                 _settings(cal))
+    truth = fr.device_heading_deg(dev.quat_nb_wxyz)
+    scored = t >= 10.0
+    err = heading_error_deg(res.heading_deg, truth)[scored]
+    gyro_err = heading_error_deg(af.gyro_only_heading_deg(t, imu.gyro_frd_radps, res), truth)
+    assert _rms(err) < 6.0
+    assert _rms(err) < _rms(heading_error_deg(res.mag_heading_deg, truth)[scored])
+    assert res.interference_detected[mag.disturbance_kind == 1].mean() > 0.9
+    assert np.isfinite(gyro_err[scored]).all()
+
+
+def test_gyro_only_drifts_filter_does_not():
+    m = make_motion(seed=21, duration_s=180.0, kind="walk",
+                    disturbances=[(60.0, 15.0, "magnitude"), (120.0, 10.0, "magnitude")])
+    s = af.Settings(mag_hard_iron_frd_T=tuple(m.hard_iron_T),
+                    mag_soft_iron_correction=tuple(np.linalg.inv(m.soft_iron).ravel()),
+                    reference_field_T=B_TOTAL_T, reference_dip_deg=DIP_DEG,
+                    declination_deg=DECL_DEG)
+    res = af.run_attitude_filter(m.t_s, m.gyro_frd_radps, m.accel_frd_mps2, m.mag_frd_T, s)
+    truth = m.heading_true_deg
+    late = m.t_s > 150.0
+    gyro_err = heading_error_deg(af.gyro_only_heading_deg(m.t_s, m.gyro_frd_radps, res), truth)
+    filt_err = heading_error_deg(res.heading_deg, truth)
+    assert res.static_init
+    assert np.abs(gyro_err[late]).mean() > 3.0
+    assert _rms(filt_err[late]) < 2.5
+    assert _rms(filt_err[m.t_s >= 10]) < 2.0
+    dist = m.disturbed == 1
+    assert _rms(heading_error_deg(res.mag_heading_deg, truth)[dist]) > 5.0
+    assert _rms(filt_err[dist]) < 2.5
+    assert res.interference_detected[dist].mean() > 0.95
+
+
+def _in_motion_errors(seed, kind="pocket"):
+    m = make_motion(seed=seed, duration_s=30.0, kind=kind, rest_s=0.0)
+    s = af.Settings(mag_hard_iron_frd_T=tuple(m.hard_iron_T),
+                    mag_soft_iron_correction=tuple(np.linalg.inv(m.soft_iron).ravel()),
+                    reference_field_T=B_TOTAL_T, reference_dip_deg=DIP_DEG,
+                    declination_deg=DECL_DEG)
+    res = af.run_attitude_filter(m.t_s, m.gyro_frd_radps, m.accel_frd_mps2, m.mag_frd_T, s)
+    assert not res.static_init
+    return m.t_s, heading_error_deg(res.heading_deg, m.heading_true_deg), res
+
+
+def test_in_motion_initialisation():
+    """Start while walking (unknown turn-on gyro biases, user accelerations averaged out)."""
+    for kind in ("walk", "pocket"):
+        for seed in (1, 2, 3):
+            t, err, res = _in_motion_errors(seed, kind)
+            assert abs(err[res.init_index]) < 5.0  # gyro-aided window averaging (§5.3.4)
+            assert res.initialised[res.init_index] and not res.initialised[res.init_index - 1]
+            assert _rms(err[t >= 5.0]) < 5.0
+
+
+@pytest.mark.xfail(strict=True, reason="issue 5 target not met yet: ≤ 2° within 5 s of an "
+                   "in-motion start (the unknown 0.4–0.6 °/s turn-on biases take > 10 s to learn "
+                   "under walking accelerations)")
+def test_in_motion_initialisation_issue_target():
+    for kind in ("walk", "pocket"):
+        for seed in (1, 2, 3):
+            t, err, _ = _in_motion_errors(seed, kind)
+            assert np.nanmax(np.abs(err[t >= 5.0])) <= 2.0
+
+
+def test_streaming_equals_batch():
+    m = make_motion(seed=22, duration_s=15.0, kind="pocket", rest_s=0.0)
+    s = af.Settings(reference_field_T=B_TOTAL_T, reference_dip_deg=DIP_DEG,
+                    mag_hard_iron_frd_T=tuple(m.hard_iron_T),
+                    mag_soft_iron_correction=tuple(np.linalg.inv(m.soft_iron).ravel()))
+    res = af.run_attitude_filter(m.t_s, m.gyro_frd_radps, m.accel_frd_mps2, m.mag_frd_T, s)
+    filt = af.AttitudeFilter(s)
+    headings, sigmas, easr = [], [], []
+    for k in range(m.t_s.size):
+        out = filt.update(m.t_s[k], m.gyro_frd_radps[k], m.accel_frd_mps2[k], m.mag_frd_T[k])
+        headings.append(out.heading_deg)
+        sigmas.append(out.heading_sigma_deg)
+        easr.append(out.flags.easr_active)
+    headings = np.array(headings)
+    k0 = res.init_index
+    assert np.all(np.isnan(headings[:k0]))
+    assert np.allclose(headings[k0:], res.heading_deg[k0:], atol=1e-9)
+    assert np.allclose(np.array(sigmas)[k0:], res.heading_sigma_deg[k0:], atol=1e-9)
+    assert np.array_equal(np.array(easr)[k0 + 1:], res.easr_active[k0 + 1:])
+    st = filt.state
+    assert isinstance(st, af.State) and st.heading_sigma_rad > 0
+    assert np.isclose(np.linalg.norm(st.quat_wxyz), 1.0)
+    assert np.allclose(st.quat_wxyz, res.ikf_quat_wxyz[-1])
+
+
+def test_easr_heading_continuous_through_pitch_90():
+    """Pocket-like synthetic motion swinging through pitch 90° (60°..110°): the filter heading
+    is continuous and accurate, the raw-Euler heading of the same attitude jumps by ~180°."""
+    m = make_motion(seed=23, duration_s=90.0, kind="pocket")
+    s = af.Settings(mag_hard_iron_frd_T=tuple(m.hard_iron_T),
+                    mag_soft_iron_correction=tuple(np.linalg.inv(m.soft_iron).ravel()),
+                    reference_field_T=B_TOTAL_T, reference_dip_deg=DIP_DEG,
+                    declination_deg=DECL_DEG)
+    res = af.run_attitude_filter(m.t_s, m.gyro_frd_radps, m.accel_frd_mps2, m.mag_frd_T, s)
+    scored = m.t_s >= 12.0
+    assert res.easr_active[scored].mean() > 0.5
+    raw_heading = np.degrees(fr.quat_to_euler_zyx(res.quat_wxyz)[2])
+    raw_steps = np.abs(fr.wrap_deg(np.diff(raw_heading[scored])))
+    filt_steps = np.abs(fr.wrap_deg(np.diff(res.heading_deg[scored])))
+    assert raw_steps.max() > 90.0
+    assert filt_steps.max() < 5.0
+    err = heading_error_deg(res.heading_deg, m.heading_true_deg)[scored]
+    assert _rms(err) < 3.0
+    # the filter attitude and its heading output agree through the shared EASR function
+    assert np.abs(fr.wrap_deg(fr.device_heading_deg(res.quat_wxyz[scored])
+                              - res.heading_deg[scored])).max() < 1e-6
+
+
+@pytest.mark.parametrize("kind", ["belt", "vehicle"])
+def test_single_gyro_design(kind):
+    m = make_motion(seed=24, duration_s=150.0, kind=kind)
+    make = af.vehicle_settings if kind == "vehicle" else af.Settings
+    s = make(mag_hard_iron_frd_T=tuple(m.hard_iron_T),
+             mag_soft_iron_correction=tuple(np.linalg.inv(m.soft_iron).ravel()),
+             reference_field_T=B_TOTAL_T, reference_dip_deg=DIP_DEG,
+             declination_deg=DECL_DEG, single_gyro=True)
+    gyro = m.gyro_frd_radps.copy()
+    gyro[:, :2] = np.nan  # only the vertical gyro exists
+    res = af.run_attitude_filter(m.t_s, gyro, m.accel_frd_mps2, m.mag_frd_T, s)
+    scored = m.t_s >= 10.0
+    assert res.mag_rates_used[scored].mean() > 0.9
+    err = heading_error_deg(res.heading_deg, m.heading_true_deg)[scored]
+    assert _rms(err) < 3.0
+    # the uncorrected single vertical gyro (static bias removed) drifts
+    k0 = res.init_index
+    psi0 = res.heading_deg[k0]
+    dt = np.diff(m.t_s, prepend=m.t_s[0])
+    wz = m.gyro_frd_radps[:, 2] - res.static_gyro_bias_frd_radps[2]
+    psi_gyro = psi0 + np.degrees(np.cumsum(wz[k0:] * dt[k0:]) - wz[k0] * dt[k0])
+    gerr = heading_error_deg(psi_gyro, m.heading_true_deg[k0:])
+    assert np.abs(gerr[-1000:]).mean() > 2.0 * _rms(err)
+
+
+def test_vehicle_preset_on_simulated_drive():
+    pytest.importorskip("estimators.sim.vehicle")
+    from estimators.sim.imu_model import ImuSettings, simulate_imu
+    from estimators.sim.mag_model import MagSettings, simulate_mag
+    from estimators.sim.vehicle import DriveSettings, simulate_drive
+
+    rng = np.random.default_rng(1)
+    dev = simulate_drive(DriveSettings(duration_s=240.0), rng, LAT0, 150.0).device
+    imu = simulate_imu(dev, ImuSettings(), rng)
+    mag = simulate_mag(dev, FIELD_NED_T, MagSettings(vehicle=True), rng)
+    t = imu.time_s
+    cal = _TruthCal(mag)  # car + device iron: a drive has no calibration turn at the start
+    s = af.vehicle_settings(mag_hard_iron_frd_T=tuple(cal.hard_iron_frd_T),
+                            mag_soft_iron_correction=tuple(cal.soft_iron_correction.ravel()),
+                            reference_field_T=B_TOTAL_T, reference_dip_deg=DIP_DEG,
+                            declination_deg=DECL_DEG, gravity_mps2=9.8046)
+    res = af.run_attitude_filter(t, imu.gyro_frd_radps, imu.accel_frd_mps2, mag.mag_frd_T, s)
+    truth = fr.device_heading_deg(dev.quat_nb_wxyz)
+    scored = t >= 10.0
+    err = heading_error_deg(res.heading_deg, truth)[scored]
+    assert _rms(err) < 3.0
+    gyro_err = heading_error_deg(af.gyro_only_heading_deg(t, imu.gyro_frd_radps, res), truth)
+    assert _rms(gyro_err[scored]) > _rms(err)
+
+
+def test_flags_and_settings_structures():
+    f = af.Flags.from_bits(af.FLAG_INTERFERENCE | af.FLAG_EASR_ACTIVE)
+    assert f.interference_detected and f.easr_active and not f.mag_trusted and f.initialised
+    names = af.settings_fields()
+    assert "easr_threshold_deg" in names and "single_gyro" in names
+    assert af.Settings().easr_threshold_deg == fr.EASR_THRESHOLD_DEG
+    with pytest.raises(ValueError):
+        af.run_attitude_filter(np.arange(10) * 0.01, np.zeros((10, 3)), np.zeros((10, 3)),
+                               np.zeros((10, 3)))

@@ -1,0 +1,98 @@
+"""Tests of estimators.attitude.magcal: ellipse/ellipsoid calibration, interference detection."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from estimators import frames as fr
+from estimators.attitude.leveling import level_from_accel, tilt_compensated_heading_rad
+from estimators.attitude.magcal import (
+    apply_ellipsoid,
+    apply_horizontal,
+    detect_interference,
+    fit_ellipsoid,
+    fit_horizontal_ellipse,
+    flags_to_intervals,
+)
+from tests.attitude_synth import B_TOTAL_T, DECL_DEG, DIP_DEG, G, field_ned_T, make_motion
+
+
+def test_ellipsoid_fit_recovers_hard_and_soft_iron():
+    m = make_motion(seed=11, duration_s=120.0, kind="tumble", rest_s=0.0)
+    cal = fit_ellipsoid(m.mag_frd_T, B_TOTAL_T)
+    corrected = apply_ellipsoid(m.mag_frd_T, cal)
+    norm_err = np.linalg.norm(corrected, axis=1) / B_TOTAL_T - 1.0
+    assert np.sqrt(np.mean(norm_err**2)) < 0.005  # 0.2 % noise
+    raw_err = np.linalg.norm(m.mag_frd_T, axis=1) / B_TOTAL_T - 1.0
+    assert np.sqrt(np.mean(raw_err**2)) > 0.05  # the distortion was real
+    assert np.allclose(cal.hard_iron_frd_T, m.hard_iron_T, atol=0.01 * B_TOTAL_T)
+    # W·S must be a rotation (the fit cannot see a rotation of the soft iron)
+    ws = cal.soft_iron_correction @ m.soft_iron
+    assert np.allclose(ws @ ws.T, np.eye(3), atol=0.02)
+    # directions, not only norms: the field angle error after calibration is small
+    ang = np.arccos(np.clip(np.sum(corrected * m.mag_clean_frd_T, 1) / (
+        np.linalg.norm(corrected, axis=1) * np.linalg.norm(m.mag_clean_frd_T, axis=1)), -1, 1))
+    assert np.degrees(np.median(ang)) < 1.5
+
+
+def test_ellipsoid_fit_rejects_planar_data():
+    th = np.linspace(0, 2 * np.pi, 400)
+    ring = np.stack([np.cos(th), np.sin(th), np.zeros_like(th)], 1) * B_TOTAL_T
+    with pytest.raises(ValueError):
+        fit_ellipsoid(ring)
+
+
+def test_horizontal_ellipse_fit_on_calibration_turn():
+    """Level 360° turn (thesis §4.2): fit offsets/scale factors on the levelled field, then the
+    magnetic heading error drops from tens of degrees to below 1°."""
+    n = 3000
+    heading = np.linspace(0, 2 * np.pi, n)
+    q = fr.euler_zyx_to_quat(np.zeros(n), np.zeros(n), heading)
+    m_true = fr.quat_rotate(fr.quat_conjugate(q), np.tile(field_ned_T(), (n, 1)))
+    rng = np.random.default_rng(5)
+    distortion = np.diag([1.12, 0.9, 1.0])
+    hard = np.array([0.25, -0.18, 0.05]) * B_TOTAL_T
+    m = m_true @ distortion.T + hard + rng.normal(0, 0.002 * B_TOTAL_T, (n, 3))
+    f = np.tile([0.0, 0.0, -G], (n, 1))
+    roll, pitch = level_from_accel(f)
+    h_ref = B_TOTAL_T * math.cos(math.radians(DIP_DEG))
+    cal = fit_horizontal_ellipse(m[:, 0], m[:, 1], h_ref)
+    hx, hy = apply_horizontal(m[:, 0], m[:, 1], cal)
+    assert np.isclose(cal.radius_T, h_ref)
+    assert cal.residual_rms_T < 0.01 * h_ref
+    decl = math.radians(DECL_DEG)
+    raw = tilt_compensated_heading_rad(m, roll, pitch, decl)
+    fixed = tilt_compensated_heading_rad(np.stack([hx, hy, m[:, 2]], 1), roll, pitch, decl)
+    err_raw = np.degrees(np.abs(fr.wrap_rad(raw - heading)))
+    err_fix = np.degrees(np.abs(fr.wrap_rad(fixed - heading)))
+    assert err_raw.max() > 10.0
+    assert err_fix.max() < 1.0
+
+
+def test_interference_detection_recall_and_false_alarms():
+    dist = [(30.0, 8.0, "magnitude"), (60.0, 12.0, "magnitude"), (90.0, 10.0, "rotation")]
+    m = make_motion(seed=12, duration_s=120.0, kind="walk", disturbances=dist)
+    mag_cal = (m.mag_frd_T - m.hard_iron_T) @ np.linalg.inv(m.soft_iron).T
+    # attitude estimate with a realistic 1° tilt error
+    q_est = fr.quat_multiply(m.quat_true, fr.euler_zyx_to_quat(math.radians(1.0), 0.0, 0.0))
+    det = detect_interference(m.t_s, mag_cal, q_est, B_TOTAL_T, DIP_DEG)
+    magdip = m.disturbed == 1
+    clean = m.disturbed == 0
+    assert det.flags[magdip].mean() >= 0.95
+    assert det.flags[clean].mean() <= 0.05
+    # a pure rotation of the field keeps magnitude and dip: undetectable by this test (mismatch)
+    assert det.flags[m.disturbed == 2].mean() < 0.05
+    assert len(det.intervals_s) >= 2
+    starts = [a for a, _ in det.intervals_s]
+    assert any(abs(s - 30.0) < 1.0 for s in starts) and any(abs(s - 60.0) < 1.0 for s in starts)
+    assert np.allclose(np.median(det.dip_deg[clean]), DIP_DEG, atol=1.5)
+
+
+def test_flags_to_intervals():
+    t = np.arange(10.0)
+    f = np.array([0, 1, 1, 0, 0, 1, 0, 0, 1, 1], bool)
+    assert flags_to_intervals(t, f) == [(1.0, 2.0), (5.0, 5.0), (8.0, 9.0)]
+    assert flags_to_intervals(t, np.zeros(10, bool)) == []
