@@ -1,12 +1,8 @@
-"""The documentation pages generated from code are current."""
+"""The documentation pages generated from code are current (regenerate with
+``python -m navscope.gendocs``)."""
 
-from pathlib import Path
-
-from navscope import stages
-from navscope.pipeline import settings_doc
-
-DOCS = Path(__file__).resolve().parents[1] / "docs"
+from navscope.gendocs import DOCS, configuration_page
 
 
 def test_configuration_page_lists_every_setting():
-    assert settings_doc(stages.ALL) in (DOCS / "configuration.md").read_text()
+    assert (DOCS / "configuration.md").read_text() == configuration_page()
