@@ -342,7 +342,9 @@ def load_checks(path: str | Path) -> list[dict]:
 
 
 def _measured(ev: Evaluator, node) -> str:
-    """The value of the left side of a comparison, for the report."""
+    """The value of the left side of a comparison (of each, under and/or), for the report."""
+    if isinstance(node, ast.BoolOp):
+        return ", ".join(filter(None, (_measured(ev, v) for v in node.values)))
     if isinstance(node, ast.Compare):
         try:
             v = ev._scalar(ev._eval(node.left))

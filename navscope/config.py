@@ -62,6 +62,9 @@ def build(settings_cls: type, section: str, values: dict) -> Any:
             raise UserError(f"{section}.{key} must be true or false, got {value!r}")
         if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
+        if isinstance(default, tuple) and isinstance(value, list):
+            value = tuple(float(v) if isinstance(v, int) and default and isinstance(
+                default[0], float) else v for v in value)
         if default is not None and not isinstance(value, type(default)):
             raise UserError(f"{section}.{key} must be {type(default).__name__}, got {value!r}")
         kwargs[key] = value

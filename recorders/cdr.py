@@ -210,6 +210,13 @@ _kind(m.DeviceRaw, "navscope_msgs/msg/DeviceRaw", "device",
 _kind(m.TextEvent, "navscope_msgs/msg/TextEvent", "events",
       lambda x, f: {"header": _header(x.stamp_ns, f), "level": x.level, "text": x.text},
       lambda o: m.TextEvent(_ns(o.header), o.level, o.text))
+_TRUTH_GNSS = ("range_m", "doppler_sat_hz", "doppler_user_hz", "doppler_rx_clock_hz",
+               "code_phase_chips", "cn0_dbhz")
+_kind(m.TruthGnss, "navscope_msgs/msg/TruthGnss", "truth",
+      lambda x, f: {"header": _header(x.stamp_ns, f), "prn": bytes(np.asarray(x.prn, np.uint8)),
+                    **{k: np.asarray(getattr(x, k), np.float64).tolist() for k in _TRUTH_GNSS}},
+      lambda o: m.TruthGnss(_ns(o.header), np.frombuffer(bytes(o.prn), np.uint8).copy(),
+                            **{k: np.asarray(getattr(o, k), np.float64) for k in _TRUTH_GNSS}))
 _kind(m.TruthState, "navscope_msgs/msg/TruthState", "truth", _truth_to, _truth_from,
       (("lat_deg", "f8", 1), ("lon_deg", "f8", 1), ("height_m", "f8", 1), ("pos_enu_m", "f8", 3),
        ("vel_ned_mps", "f8", 3), ("quat_wxyz_frd2ned", "f8", 4), ("heading_deg", "f8", 1),

@@ -202,3 +202,22 @@ class TruthState:
     heading_deg: float = float("nan")
     walking_heading_deg: float = float("nan")
     floor: int = 0
+
+
+@dataclass
+class TruthGnss:
+    """``/truth/gnss`` (navscope_msgs/msg/TruthGnss): per-satellite truth of one epoch (simulation).
+
+    Arrays over the satellites: true geometric range m, satellite-motion (+ satellite clock)
+    Doppler Hz, user-motion Doppler Hz, receiver-oscillator Doppler Hz, and the code phase of the
+    received C/A code in chips at ``stamp_ns`` (for IF truth). Doppler positive = approaching.
+    """
+
+    stamp_ns: int
+    prn: np.ndarray
+    range_m: np.ndarray
+    doppler_sat_hz: np.ndarray
+    doppler_user_hz: np.ndarray
+    doppler_rx_clock_hz: np.ndarray
+    code_phase_chips: np.ndarray
+    cn0_dbhz: np.ndarray

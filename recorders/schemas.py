@@ -100,6 +100,12 @@ _MAIN = {
         "std_msgs/Header header\nstring level\nstring text",
         ["std_msgs/Header", "builtin_interfaces/Time"],
     ),
+    "navscope_msgs/msg/TruthGnss": (
+        "std_msgs/Header header\nuint8[] prn\nfloat64[] range_m\nfloat64[] doppler_sat_hz\n"
+        "float64[] doppler_user_hz\nfloat64[] doppler_rx_clock_hz\nfloat64[] code_phase_chips\n"
+        "float64[] cn0_dbhz",
+        ["std_msgs/Header", "builtin_interfaces/Time"],
+    ),
     "navscope_msgs/msg/TruthState": (
         "std_msgs/Header header\nfloat64 lat_deg\nfloat64 lon_deg\nfloat64 height_m\n"
         "float64[3] pos_enu_m\nfloat64[3] vel_ned_mps\nfloat64[4] quat_wxyz_frd2ned\n"

@@ -54,6 +54,10 @@ def sample_messages():
         ("/gnss/if", m.GnssIf(T0_NS, 4e6, 0.0, "ci8", bytes(range(256)))),
         ("/device/mti/raw", m.DeviceRaw(T0_NS, b"\xfa\xff\x36\x00\xcb")),
         ("/truth/events", m.TextEvent(T0_NS, "INFO", "magnetic disturbance start")),
+        ("/truth/gnss", m.TruthGnss(T0_NS, np.array([5, 11], np.uint8), np.array([2.1e7, 2.3e7]),
+                                    np.array([-1200.0, 2300.0]), np.array([3.5, -2.0]),
+                                    np.array([80.0, 80.0]), np.array([512.25, 13.5]),
+                                    np.array([44.0, 22.0]))),
         ("/truth/state", m.TruthState(T0_NS, *ORIGIN, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0),
                                       (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0)),
     ]
