@@ -13,14 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-WGS84_A_M = 6378137.0
-"""Semi-major axis (m)."""
-WGS84_F = 1.0 / 298.257223563
-"""Flattening."""
-WGS84_B_M = WGS84_A_M * (1.0 - WGS84_F)
-"""Semi-minor axis (m)."""
-WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
-"""First eccentricity squared."""
+from estimators.gnss.geodesy import WGS84_A_M, WGS84_B_M, WGS84_E2, WGS84_F  # noqa: F401 - one set
+
 WGS84_GM_M3PS2 = 3.986004418e14
 """Geocentric gravitational constant (m³/s²)."""
 EARTH_RATE_RADPS = 7.292115e-5
@@ -128,15 +122,3 @@ def geodetic_to_ned(lat_rad, lon_rad, height_m, lat0_rad: float, lon0_rad: float
     north = (lat - lat0_rad) * (r_m + h)
     east = (lon - lon0_rad) * (r_n + h) * np.cos(lat_mid)
     return np.stack(np.broadcast_arrays(north, east, h0_m - h), axis=-1)
-
-
-def geodetic_to_ecef_m(lat_rad, lon_rad, height_m) -> np.ndarray:
-    """WGS-84 ECEF coordinates (..., 3) in metres of geodetic latitude, longitude, height."""
-    lat = np.asarray(lat_rad, dtype=float)
-    lon = np.asarray(lon_rad, dtype=float)
-    h = np.asarray(height_m, dtype=float)
-    _, r_n = radii_of_curvature_m(lat)
-    x = (r_n + h) * np.cos(lat) * np.cos(lon)
-    y = (r_n + h) * np.cos(lat) * np.sin(lon)
-    z = (r_n * (1.0 - WGS84_E2) + h) * np.sin(lat)
-    return np.stack(np.broadcast_arrays(x, y, z), axis=-1)

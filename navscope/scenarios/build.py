@@ -210,7 +210,7 @@ class Scenario:
         pos = _interp(t, dev.time_s, dev.pos_ned_m)
         vel = _interp(t, dev.time_s, dev.vel_ned_mps)
         lat, lon, h = self._geodetic(pos)
-        pos_ecef = earth.geodetic_to_ecef_m(lat, lon, h)
+        pos_ecef = geodesy.geodetic_to_ecef(lat, lon, h)
         r_e2n = geodesy.rot_ecef_to_ned(lat, lon)
         vel_ecef = np.einsum("nji,nj->ni", r_e2n, vel)
         nav = read_ephemeris_json(datasets.path("gps_ephemeris.json"))
@@ -289,7 +289,8 @@ class Scenario:
         bclock = simulate_clock(self.baro.time_s, s["clock"], self.rng("clock_baro"))
         w.write_columns("/baro", m.FluidPressure,
                         {"stamp_ns": _ns(self.start_ns, bclock.stamp_s),
-                         "pressure_Pa": self.baro.pressure_pa}, _ns(self.start_ns, bclock.receive_s))
+                         "pressure_Pa": self.baro.pressure_pa},
+                        _ns(self.start_ns, bclock.receive_s))
         counts.update({"/imu": len(stamps), "/imu/mag": len(stamps),
                        "/imu/temperature": len(stamps[::step]), "/baro": len(self.baro.time_s)})
 
