@@ -101,3 +101,19 @@ def test_junit_escapes(tmp_path):
 
     root = ET.parse(out).getroot()
     assert root.attrib["failures"] == "1"
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_TOKENS = st.sampled_from(['"/err"', '"/heading/truth"', '"/nothing"', "rms(", "max(", "count(",
+                           "percentile(", ")", ",", "-", "+", "*", "/", "<", "==", "and", "not",
+                           "1", "0.5", "[0]", "range=[0, 2]", "level=\"WARN\"", "abs(", "(",
+                           "__import__('os')", "lambda x: x", "x", "'"])
+
+
+@settings(max_examples=200, deadline=None)
+@given(tokens=st.lists(_TOKENS, max_size=12))
+def test_any_expression_fails_cleanly_or_evaluates(rrd, tokens):
+    results = _run(rrd, " ".join(tokens))
+    assert len(results) == 1 and isinstance(results[0].passed, bool)
