@@ -80,24 +80,30 @@ def render(rrd_path: Path, out_dir: Path, stem: str, settle_s: float = 6.0,
     except Exception as exc:  # noqa: BLE001 - any start failure means no viewer here
         raise ViewerUnavailable(f"headless viewer did not start: {exc}") from exc
     try:
-        client.open(str(rrd_path))
-        deadline = time.monotonic() + timeout_s
-        state = client.get_state()
-        while (state.loading or not state.views) and time.monotonic() < deadline:
-            time.sleep(0.5)
-            state = client.get_state()
-        time.sleep(settle_s)
-        state = client.get_state()
-        whole = out_dir / f"{stem}.png"
-        client.save_screenshot(str(whole))
-        shots = []
-        for i, view in enumerate(state.views):
-            path = out_dir / f"{stem}-view{i}.png"
-            client.save_screenshot(str(path), view_id=view.view_id)
-            shots.append(ViewShot(view.name, view.view_class, path, data_fraction(path)))
-        return whole, shots
+        return _capture(client, rrd_path, out_dir, stem, settle_s, timeout_s)
+    except TimeoutError as exc:
+        raise ViewerUnavailable(f"the headless viewer did not answer in time: {exc}") from exc
     finally:
         _stop(client)
+
+
+def _capture(client, rrd_path, out_dir, stem, settle_s, timeout_s):
+    client.open(str(rrd_path))
+    deadline = time.monotonic() + timeout_s
+    state = client.get_state()
+    while (state.loading or not state.views) and time.monotonic() < deadline:
+        time.sleep(0.5)
+        state = client.get_state()
+    time.sleep(settle_s)
+    state = client.get_state()
+    whole = out_dir / f"{stem}.png"
+    client.save_screenshot(str(whole))
+    shots = []
+    for i, view in enumerate(state.views):
+        path = out_dir / f"{stem}-view{i}.png"
+        client.save_screenshot(str(path), view_id=view.view_id)
+        shots.append(ViewShot(view.name, view.view_class, path, data_fraction(path)))
+    return whole, shots
 
 
 def _stop(client) -> None:
