@@ -101,7 +101,10 @@ def _capture(client, rrd_path, out_dir, stem, settle_s, timeout_s):
     shots = []
     for i, view in enumerate(state.views):
         path = out_dir / f"{stem}-view{i}.png"
-        client.save_screenshot(str(path), view_id=view.view_id)
+        try:
+            client.save_screenshot(str(path), view_id=view.view_id)
+        except ConnectionError:  # a view in an inactive tab is not drawn: nothing to capture
+            continue
         shots.append(ViewShot(view.name, view.view_class, path, data_fraction(path)))
     return whole, shots
 

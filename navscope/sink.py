@@ -28,14 +28,23 @@ class RerunSink:
         self.entities: set[str] = set()
 
     # -- sinks ---------------------------------------------------------------------------------
-    def save(self, path, blueprint) -> None:
-        self.rec.save(str(path), default_blueprint=blueprint)
+    def save(self, path, blueprint=None) -> None:
+        """Write to an ``.rrd`` file with ``blueprint`` as its default, or — without one — send
+        it at the end with :meth:`send_blueprint` (never both in one file)."""
+        if blueprint is None:
+            self.rec.save(str(path))
+        else:
+            self.rec.save(str(path), default_blueprint=blueprint)
 
-    def spawn(self, blueprint) -> None:
-        self.rec.spawn(default_blueprint=blueprint)
+    def spawn(self) -> None:
+        self.rec.spawn()
 
-    def serve(self, blueprint, web_port: int = 9090) -> str:
-        url = self.rec.serve_grpc(default_blueprint=blueprint)
+    def send_blueprint(self, blueprint) -> None:
+        """Store ``blueprint`` as the recording's default (built once the entities are known)."""
+        self.rec.send_blueprint(blueprint, make_active=True, make_default=True)
+
+    def serve(self, web_port: int = 9090) -> str:
+        url = self.rec.serve_grpc()
         rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=url)
         return f"http://localhost:{web_port}/?url={url}"
 
@@ -87,9 +96,27 @@ class RerunSink:
                               columns=rr.GeoPoints.columns(positions=lat_lon_deg))
         self.entities.add(entity)
 
+    def geotrail(self, entity: str, lat_lon_deg, color=None) -> None:
+        """A static line of a whole track on the map (child entity ``.../trail``)."""
+        lat_lon_deg = np.asarray(lat_lon_deg, np.float64)
+        lat_lon_deg = lat_lon_deg[np.isfinite(lat_lon_deg).all(axis=1)]
+        if len(lat_lon_deg) > 1:
+            self.rec.log(entity, rr.GeoLineStrings(lat_lon=[lat_lon_deg],
+                                                   colors=[color] if color else None,
+                                                   radii=rr.Radius.ui_points(2)), static=True)
+            self.entities.add(entity)
+
     def text(self, entity: str, t_ns, texts: list[str], levels: list[str]) -> None:
+        """TextLog lines; lines sharing a timestamp are spread by 1 ns so that none is merged
+        when the ``.rrd`` is read back as a table indexed by time."""
         if not texts:
             return
+        order = np.argsort(np.asarray(t_ns, np.int64), kind="stable")
+        t_ns = np.asarray(t_ns, np.int64)[order]
+        texts, levels = [texts[i] for i in order], [levels[i] for i in order]
+        for i in range(1, len(t_ns)):
+            if t_ns[i] <= t_ns[i - 1]:
+                t_ns[i] = t_ns[i - 1] + 1
         self.rec.send_columns(entity, indexes=_time(t_ns),
                               columns=rr.TextLog.columns(text=texts, level=levels))
         self.entities.add(entity)

@@ -117,3 +117,14 @@ _TOKENS = st.sampled_from(['"/err"', '"/heading/truth"', '"/nothing"', "rms(", "
 def test_any_expression_fails_cleanly_or_evaluates(rrd, tokens):
     results = _run(rrd, " ".join(tokens))
     assert len(results) == 1 and isinstance(results[0].passed, bool)
+
+
+def test_lines_at_the_same_time_are_all_counted(tmp_path):
+    path = tmp_path / "ev.rrd"
+    sink = RerunSink("ev")
+    sink.save(str(path), None)
+    sink.text("/events", [T0, T0, T0, T0 + 5], ["a", "b", "c", "d"], ["WARN", "INFO", "WARN",
+                                                                   "WARN"])
+    sink.close()
+    assert _run(path, 'count("/events", level="WARN") == 3', 'count("/events") == 4')[0].passed
+    assert _run(path, 'count("/events") == 4')[0].passed

@@ -57,7 +57,6 @@ def run(args) -> int:
     overrides = config.load_overrides(args.config, args.set)
     if args.check and not Path(args.check).is_file():
         raise UserError(f"no such checks file: {args.check}")
-    blueprint = blueprints.get(args.blueprint)
     sink = RerunSink(recording_id=f"navscope-replay-{input_path.stem}")
     save_path = args.save
     tmp = None
@@ -65,13 +64,14 @@ def run(args) -> int:
         tmp = tempfile.TemporaryDirectory(prefix="navscope-")
         save_path = str(Path(tmp.name) / "replay.rrd")
     if save_path:
-        sink.save(save_path, blueprint)
+        sink.save(save_path)
     elif args.serve:
-        print(f"web viewer: {sink.serve(blueprint, args.web_port)}")
+        print(f"web viewer: {sink.serve(args.web_port)}")
     else:
-        sink.spawn(blueprint)
+        sink.spawn()
     try:
         summary = replay(input_path, sink, drops, overrides)
+        sink.send_blueprint(blueprints.get(args.blueprint, sink.entities))
     finally:
         sink.close()
     for d in summary["damage"]:

@@ -124,6 +124,16 @@ def _interp(t_new, t, values):
     return np.column_stack([np.interp(t_new, t, values[:, k]) for k in range(values.shape[1])])
 
 
+def _epoch_average(t_s, values, window_s: float) -> np.ndarray:
+    """Trailing boxcar average of ``values`` over ``window_s`` (the receiver's epoch)."""
+    t_s = np.asarray(t_s, float)
+    n = max(1, int(round(window_s / np.median(np.diff(t_s))))) if len(t_s) > 1 else 1
+    c = np.cumsum(np.vstack([np.zeros((1, values.shape[1])), values]), axis=0)
+    idx = np.arange(len(t_s))
+    lo = np.maximum(0, idx + 1 - n)
+    return (c[idx + 1] - c[lo]) / (idx + 1 - lo)[:, None]
+
+
 class Scenario:
     """A simulated recording: the models' outputs, ready to write."""
 
@@ -183,9 +193,12 @@ class Scenario:
         self.environment = tuple((f0 * dur, f1 * dur, env) for f0, f1, env in plan.environment)
         for t0, _, env in self.environment:
             self._event(t0, f"environment {env}")
-        self.fixes = simulate_gps_fixes(dev.time_s, dev.pos_ned_m, dev.vel_ned_mps,
+        # receivers report loop-smoothed velocity (PLL/FLL Doppler over the epoch): the
+        # antenna's leg-swing oscillation averages out (THESIS_NOTES §4); positions stay exact
+        self.antenna_vel_ned_mps = _epoch_average(dev.time_s, dev.vel_ned_mps, 1.0)
+        self.fixes = simulate_gps_fixes(dev.time_s, dev.pos_ned_m, self.antenna_vel_ned_mps,
                                         self.environment, s["gps"], self.rng("gps"))
-        self.fixes2 = (simulate_gps_fixes(dev.time_s, dev.pos_ned_m, dev.vel_ned_mps,
+        self.fixes2 = (simulate_gps_fixes(dev.time_s, dev.pos_ned_m, self.antenna_vel_ned_mps,
                                           self.environment, s["gps2"], self.rng("gps2"))
                        if plan.second_receiver else None)
         self._run_raw()
@@ -208,7 +221,7 @@ class Scenario:
         fx, dev = self.fixes, self.device
         t = fx.time_s
         pos = _interp(t, dev.time_s, dev.pos_ned_m)
-        vel = _interp(t, dev.time_s, dev.vel_ned_mps)
+        vel = _interp(t, dev.time_s, self.antenna_vel_ned_mps)
         lat, lon, h = self._geodetic(pos)
         pos_ecef = geodesy.geodetic_to_ecef(lat, lon, h)
         r_e2n = geodesy.rot_ecef_to_ned(lat, lon)

@@ -1,5 +1,7 @@
 """Pipeline stages (see :mod:`navscope.pipeline` for the stage interface), in run order."""
 
+from navscope.stages.attitude import AttitudeStage
+from navscope.stages.attitude_metrics import AttitudeMetricsStage
 from navscope.stages.basic import GpsStage, SensorsStage, TruthStage
 
-ALL = [SensorsStage, GpsStage, TruthStage]
+ALL = [SensorsStage, GpsStage, TruthStage, AttitudeStage, AttitudeMetricsStage]

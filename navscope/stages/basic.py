@@ -52,7 +52,9 @@ def log_track(sink, block: Block, source: str, t_ns, lat_deg, lon_deg, height_m)
     static trail; returns the ENU positions."""
     enu = to_enu(block, lat_deg, lon_deg, height_m)
     color = COLORS.get(source)
-    sink.geopoints(f"/map/{source}", t_ns, np.column_stack([lat_deg, lon_deg]), color)
+    lat_lon = np.column_stack([lat_deg, lon_deg])
+    sink.geopoints(f"/map/{source}", t_ns, lat_lon, color)
+    sink.geotrail(f"/map/{source}/trail", lat_lon, color)
     sink.points3d(f"/world/{source}", t_ns, enu, color=color)
     sink.trail(f"/world/{source}/trail", enu, color)
     return enu

@@ -1,0 +1,614 @@
+"""Attitude stage: the drift-free attitude filter (IKF → EASR → HKF + MIM) on ``/imu`` (and
+``/imu/mag``), the heading sources side by side, Euler angles raw/EASR, filter internals, the
+device frame in 3-D, and ``block.products["attitude"]`` for later stages.
+
+Pipeline (nothing here reads ``/truth/*`` or simulator settings):
+
+1. ``/imu`` and ``/imu/mag`` device FLU → FRD (:func:`estimators.frames.flu_to_frd`); the field is
+   interpolated onto the IMU times when the two streams are not sampled together.
+2. Mode (``mode = "auto"``): ``vehicle`` when the GPS speed (``/gps/velocity``, else differenced
+   fixes) stays above ``vehicle_speed_mps`` for at least ``vehicle_min_s``; without GPS,
+   ``vehicle`` when the device turns (vertical rate) but the accelerometer shows no step-like
+   variance — otherwise ``pedestrian``. The vehicle preset is
+   :func:`estimators.attitude.filter.vehicle_settings`.
+3. Reference field: WMM (:func:`navscope.geomag.wmm_field`) at the first GPS fix (else
+   ``latitude_deg``/``longitude_deg``) and the recording's date: declination, dip and total
+   intensity. Without a position the declination is 0 and the magnitude/dip are learnt.
+4. Magnetometer calibration from the data (the calibration turn at the start): the gyro bias at the
+   initial rest, levelling, strapdown over a window that covers ``calibration_turn_deg`` of heading
+   change (searched up to ``calibration_max_s``), then the attitude-aided hard-iron (+ regularised
+   soft-iron) fit :func:`estimators.attitude.magcal.fit_hard_iron_with_attitude`. In a vehicle the
+   car iron makes the vertical scale and offset inseparable in level driving, so the magnitude and
+   dip references are the medians of the calibrated field over the calibration window; for a
+   pedestrian they are the WMM values unless the calibrated field disagrees with the WMM by more
+   than ``reference_mismatch_fraction`` (then learnt, with an event).
+5. The filter (batch, compiled), the ``single_gyro`` design on the same data, and the optional
+   peers (``imufusion`` with magnetic rejection, ``vqf``) when importable, on the same calibrated
+   field.
+
+Every ``/heading/<source>`` goes through :func:`estimators.frames.device_heading_deg` with the same
+``easr_threshold_deg`` (same name and default as ``truth.easr_threshold_deg``), NaN at ±180° wraps.
+Headings are logged at the IMU rate up to ``heading_max_rate_hz`` (decimated by an integer factor
+above it); internals and the 3-D frame at ``internals_rate_hz`` (flags: any-set over each interval).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from estimators import frames as fr
+from estimators.attitude import filter as af
+from estimators.attitude.leveling import initial_attitude_quat
+from estimators.attitude.magcal import fit_hard_iron_with_attitude, flags_to_intervals
+from estimators.attitude.strapdown import estimate_static_gyro_bias, integrate_gyro
+from estimators.earth import normal_gravity_mps2
+from navscope.pipeline import Block, require
+from navscope.series import break_wraps
+
+NED_TO_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+Q_NED_FROM_ENU = fr.rotmat_to_quat(NED_TO_ENU)  # rotates ENU-frame vectors into NED
+Q_FRD_FROM_FLU = np.array([0.0, 1.0, 0.0, 0.0])  # 180° about x: FLU vectors into FRD
+HEADING_SOURCES = ("gyro", "mag", "ikf", "filter", "single_gyro", "fusion", "vqf")
+
+
+@dataclass
+class AttitudeSettings:
+    enabled: bool = field(default=True, metadata={"doc": "run the attitude filter"})
+    mode: str = field(default="auto", metadata={
+        "doc": "`auto`, `pedestrian` or `vehicle` (auto: from the GPS speed, else the IMU)"})
+    easr_threshold_deg: float = field(default=60.0, metadata={
+        "doc": "EASR pitch threshold for every heading source (same as truth.easr_threshold_deg)"})
+    latitude_deg: float = field(default=float("nan"), metadata={
+        "doc": "site latitude for the WMM when the recording has no GPS fix (NaN: none)"})
+    longitude_deg: float = field(default=float("nan"), metadata={
+        "doc": "site longitude for the WMM when the recording has no GPS fix (NaN: none)"})
+    height_m: float = field(default=float("nan"), metadata={
+        "doc": "site ellipsoidal height for the WMM without a GPS fix (NaN: 0 m)"})
+    vehicle_speed_mps: float = field(default=4.0, metadata={
+        "doc": "auto mode: GPS speed above which the carrier is a vehicle"})
+    vehicle_min_s: float = field(default=20.0, metadata={
+        "doc": "auto mode: seconds above vehicle_speed_mps needed for the vehicle preset"})
+    calibrate_mag: bool = field(default=True, metadata={
+        "doc": "hard/soft-iron calibration from the calibration turn at the start"})
+    calibration_turn_deg: float = field(default=340.0, metadata={
+        "doc": "heading change the calibration window must cover"})
+    calibration_max_s: float = field(default=300.0, metadata={
+        "doc": "longest calibration window searched from the start (s)"})
+    calibration_min_s: float = field(default=20.0, metadata={
+        "doc": "shortest calibration window (s from the start)"})
+    soft_iron: bool = field(default=True, metadata={
+        "doc": "also fit the soft iron (regularised towards identity)"})
+    reference_mismatch_fraction: float = field(default=0.1, metadata={
+        "doc": "pedestrian: learn magnitude/dip from the data when the calibrated field differs "
+               "from the WMM by more than this fraction"})
+    single_gyro: bool = field(default=True, metadata={
+        "doc": "also run the single-gyro design (/heading/single_gyro)"})
+    peers: bool = field(default=True, metadata={
+        "doc": "run imufusion and VQF on the same data when installed (/heading/fusion, vqf)"})
+    heading_max_rate_hz: float = field(default=200.0, metadata={
+        "doc": "headings and Euler angles logged at the IMU rate up to this, decimated above"})
+    internals_rate_hz: float = field(default=10.0, metadata={
+        "doc": "rate of the filter internals and the 3-D device frame"})
+    easr_event_min_s: float = field(default=1.0, metadata={
+        "doc": "an EASR threshold crossing is an event when the new state lasts this long (s)"})
+
+
+# ---------------------------------------------------------------------------------------------
+# inputs
+# ---------------------------------------------------------------------------------------------
+def _interp_rows(t_new, t_old, values):
+    out = np.empty((len(t_new), values.shape[1]))
+    for k in range(values.shape[1]):
+        out[:, k] = np.interp(t_new, t_old, values[:, k], left=np.nan, right=np.nan)
+    return out
+
+
+def imu_frd(block: Block):
+    """IMU times (ns and s from the first sample), gyro/accel FRD, field FRD tesla (NaN if none)."""
+    imu = block.columns["/imu"]
+    t_ns = np.asarray(imu["stamp_ns"], np.int64)
+    order = np.argsort(t_ns, kind="stable")
+    t_ns = t_ns[order]
+    keep = np.concatenate([[True], np.diff(t_ns) > 0])  # one sample per time
+    sel = order[keep]
+    t_ns = t_ns[keep]
+    gyro = fr.flu_to_frd(imu["gyro_radps"][sel])
+    accel = fr.flu_to_frd(imu["accel_mps2"][sel])
+    t_s = (t_ns - t_ns[0]) / 1e9
+    mag = np.full((len(t_ns), 3), np.nan)
+    cols = block.columns.get("/imu/mag")
+    if cols is not None and len(cols["stamp_ns"]):
+        m_ns = np.asarray(cols["stamp_ns"], np.int64)
+        m_order = np.argsort(m_ns, kind="stable")
+        m_ns = m_ns[m_order]
+        field_frd = fr.flu_to_frd(cols["field_T"][m_order])
+        if len(m_ns) == len(t_ns) and np.array_equal(m_ns, t_ns):
+            mag = field_frd
+        else:
+            mag = _interp_rows((t_ns - t_ns[0]) / 1e9, (m_ns - t_ns[0]) / 1e9, field_frd)
+    return t_ns, t_s, gyro, accel, mag
+
+
+def first_fix(block: Block):
+    fix = block.columns.get("/gps/fix")
+    if fix is None or not len(fix["stamp_ns"]):
+        return None
+    ok = (fix["status"] >= 0) & np.isfinite(fix["lat_deg"]) & np.isfinite(fix["lon_deg"])
+    if not ok.any():
+        return None
+    i = np.flatnonzero(ok)[0]
+    h = fix["height_m"][i]
+    return float(fix["lat_deg"][i]), float(fix["lon_deg"][i]), float(h if np.isfinite(h) else 0)
+
+
+def gps_speed(block: Block):
+    """GPS horizontal speed (t_ns, m/s): ``/gps/velocity`` else differenced fixes."""
+    vel = block.columns.get("/gps/velocity")
+    if vel is not None and len(vel["stamp_ns"]):
+        v = vel["vel_enu_mps"]
+        return np.asarray(vel["stamp_ns"], np.int64), np.hypot(v[:, 0], v[:, 1])
+    fix = block.columns.get("/gps/fix")
+    if fix is None or len(fix["stamp_ns"]) < 2:
+        return None
+    ok = (fix["status"] >= 0) & np.isfinite(fix["lat_deg"])
+    if ok.sum() < 2:
+        return None
+    t = np.asarray(fix["stamp_ns"][ok], np.int64)
+    lat, lon = np.radians(fix["lat_deg"][ok]), np.radians(fix["lon_deg"][ok])
+    dn = np.diff(lat) * 6.371e6
+    de = np.diff(lon) * 6.371e6 * np.cos(lat[1:])
+    dt = np.diff(t) / 1e9
+    good = dt > 0
+    return t[1:][good], np.hypot(dn, de)[good] / dt[good]
+
+
+def detect_mode(block: Block, s: AttitudeSettings, t_s, gyro, accel) -> tuple[str, str]:
+    """(mode, reason) — never from truth."""
+    if s.mode in ("pedestrian", "vehicle"):
+        return s.mode, "setting"
+    require(s.mode == "auto", f"attitude.mode must be auto, pedestrian or vehicle, got {s.mode!r}")
+    sp = gps_speed(block)
+    if sp is not None and len(sp[0]) > 2:
+        t, speed = sp
+        dt = np.diff(t, append=t[-1]) / 1e9
+        dt = np.minimum(dt, 2.0 * np.median(dt[:-1]) if len(dt) > 1 else 1.0)
+        fast_s = float(np.sum(dt[speed > s.vehicle_speed_mps]))
+        mode = "vehicle" if fast_s >= s.vehicle_min_s else "pedestrian"
+        return mode, f"GPS speed > {s.vehicle_speed_mps:g} m/s for {fast_s:.0f} s"
+    # no GPS: 2 s windows; steps make the specific-force norm vary, a car turns smoothly
+    n_win = int(round(2.0 / max(float(np.median(np.diff(t_s))), 1e-3)))
+    n = (len(t_s) // n_win) * n_win
+    if n < n_win:
+        return "pedestrian", "too short to tell"
+    fnorm = np.linalg.norm(accel[:n], axis=1).reshape(-1, n_win)
+    yaw = np.abs(gyro[:n, 2]).reshape(-1, n_win).mean(axis=1)
+    stepping = (fnorm.std(axis=1) > 1.0).mean()
+    turning = (yaw > math.radians(5.0)).mean()
+    if stepping < 0.05 and turning > 0.02:
+        return "vehicle", f"turns without steps ({100 * stepping:.0f} % stepping windows)"
+    return "pedestrian", f"{100 * stepping:.0f} % stepping windows"
+
+
+@dataclass
+class Reference:
+    declination_deg: float = 0.0
+    dip_deg: float = float("nan")
+    total_T: float = float("nan")
+    source: str = "learnt at start"
+    lat_deg: float = float("nan")
+    height_m: float = 0.0
+
+
+def wmm_reference(lat_deg: float, lon_deg: float, height_m: float, t_ns: int) -> Reference:
+    """WMM declination, dip (positive down) and total intensity at a site and date
+    (:func:`navscope.geomag.wmm_field`, the simulator's model too)."""
+    import datetime as dt
+
+    from navscope.geomag import wmm_field
+
+    utc = dt.datetime.fromtimestamp(t_ns / 1e9, dt.UTC)
+    r = wmm_field(lat_deg, lon_deg, height_m, utc)
+    return Reference(r["declination_deg"], r["dip_deg"], r["total_T"],
+                     f"WMM at {lat_deg:.4f}, {lon_deg:.4f} on {utc:%Y-%m-%d}", lat_deg, height_m)
+
+
+def site_reference(block: Block, s: AttitudeSettings, t0_ns: int) -> Reference:
+    pos = first_fix(block)
+    if pos is None and np.isfinite(s.latitude_deg) and np.isfinite(s.longitude_deg):
+        pos = (s.latitude_deg, s.longitude_deg, s.height_m if np.isfinite(s.height_m) else 0.0)
+    if pos is None:
+        return Reference()
+    return wmm_reference(*pos, t0_ns)
+
+
+# ---------------------------------------------------------------------------------------------
+# magnetometer calibration
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class MagCalibration:
+    hard_iron_frd_T: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    soft_iron_correction: np.ndarray = field(default_factory=lambda: np.eye(3))
+    window_s: tuple[float, float] = (0.0, 0.0)
+    residual_rms_T: float = float("nan")
+    calibrated: bool = False
+    note: str = ""
+
+    def apply(self, mag_frd_T):
+        return (mag_frd_T - self.hard_iron_frd_T) @ self.soft_iron_correction.T
+
+
+def _rough_attitude(t_s, gyro, accel, end):
+    """Levelled start (heading 0) + strapdown with the rest bias; (quats, bias or None)."""
+    sb = estimate_static_gyro_bias(t_s[:end], gyro[:end], accel[:end])
+    if sb is not None:
+        rest = t_s <= sb.rest_end_s
+        q0 = initial_attitude_quat(accel[rest].mean(axis=0))
+        bias = sb.gyro_bias_frd_radps
+    else:
+        q0 = initial_attitude_quat(accel[: max(2, int(np.searchsorted(t_s, 1.0)))].mean(axis=0))
+        bias = np.zeros(3)
+    return integrate_gyro(t_s[:end], gyro[:end], q0, bias), sb
+
+
+def calibrate_mag(t_s, gyro, accel, mag, ref: Reference, s: AttitudeSettings) -> MagCalibration:
+    """Attitude-aided hard/soft-iron fit on the calibration turn at the start (module doc)."""
+    if not s.calibrate_mag:
+        return MagCalibration(note="calibration off")
+    if not np.isfinite(mag).all(axis=1).any():
+        return MagCalibration(note="no magnetometer")
+    end = int(np.searchsorted(t_s, t_s[0] + s.calibration_max_s))
+    end = max(end, 2)
+    q, _ = _rough_attitude(t_s, gyro, accel, end)
+    yaw = np.unwrap(np.radians(fr.device_heading_deg(q, s.easr_threshold_deg)))
+    span = np.maximum.accumulate(yaw) - np.minimum.accumulate(yaw)
+    covered = np.flatnonzero(np.degrees(span) >= s.calibration_turn_deg)
+    if not covered.size:
+        return MagCalibration(note=f"no {s.calibration_turn_deg:.0f}° turn within "
+                                   f"{s.calibration_max_s:.0f} s: magnetometer not calibrated")
+    k_end = max(int(covered[0]) + 1, int(np.searchsorted(t_s, t_s[0] + s.calibration_min_s)))
+    k_end = min(k_end, end)
+    ok = np.isfinite(mag[:k_end]).all(axis=1)
+    total = ref.total_T if np.isfinite(ref.total_T) else float(np.median(
+        np.linalg.norm(mag[:k_end][ok] - mag[:k_end][ok].mean(axis=0), axis=1)))
+    dip = ref.dip_deg if np.isfinite(ref.dip_deg) else 60.0
+    try:
+        cal = fit_hard_iron_with_attitude(mag[:k_end][ok], q[:k_end][ok], total, dip,
+                                          soft_iron=s.soft_iron)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        return MagCalibration(note=f"calibration failed: {exc}")
+    out = MagCalibration(np.asarray(cal.hard_iron_frd_T), np.asarray(cal.soft_iron_correction),
+                         (float(t_s[0]), float(t_s[k_end - 1])))
+    norm = np.linalg.norm(out.apply(mag[:k_end][ok]), axis=1)
+    out.residual_rms_T = float(np.std(norm))
+    out.calibrated = True
+    out.note = (f"magnetometer calibrated on the first {t_s[k_end - 1] - t_s[0]:.0f} s "
+                f"(calibrated field norm spread {100 * np.std(norm) / np.median(norm):.1f} %)")
+    return out
+
+
+def learnt_reference(t_s, gyro, accel, mag_cal, window_s, s: AttitudeSettings):
+    """Median total intensity (T) and dip (deg) of the calibrated field over a window, with the
+    levelled strapdown attitude (tilt only matters)."""
+    end = max(2, int(np.searchsorted(t_s, window_s[1], side="right")))
+    q, _ = _rough_attitude(t_s, gyro, accel, end)
+    m = mag_cal[:end]
+    ok = np.isfinite(m).all(axis=1)
+    m_ned = fr.quat_rotate(q[ok], m[ok])
+    dip = np.degrees(np.arctan2(m_ned[:, 2], np.hypot(m_ned[:, 0], m_ned[:, 1])))
+    return float(np.median(np.linalg.norm(m[ok], axis=1))), float(np.median(dip))
+
+
+# ---------------------------------------------------------------------------------------------
+# peers (optional extra: pip install navscope[compare])
+# ---------------------------------------------------------------------------------------------
+def run_fusion(t_s, gyro, accel, mag_cal, gravity) -> np.ndarray | None:
+    """x-io imufusion, NED convention, magnetic rejection on; FRD inputs (accelerometer as
+    gravity in g: −f/g). Returns body FRD → NED quaternions (magnetic north)."""
+    try:
+        import imufusion
+    except ImportError:
+        return None
+    rate = 1.0 / max(float(np.median(np.diff(t_s))), 1e-4)
+    ahrs = imufusion.Ahrs()
+    ahrs.set_settings(imufusion.AhrsSettings(
+        sample_rate=rate, convention=imufusion.CONVENTION_NED, gain=0.5, gyroscope_range=2000.0,
+        acceleration_rejection=10.0, magnetic_rejection=10.0, rejection_timeout=int(5 * rate)))
+    gyro_dps = np.degrees(gyro)
+    acc_g = -accel / gravity
+    mag_ut = np.nan_to_num(mag_cal * 1e6)
+    n = len(t_s)
+    q = np.empty((n, 4))
+    update, get = ahrs.update, ahrs.get_quaternion
+    for k in range(n):
+        update(gyro_dps[k], acc_g[k], mag_ut[k])
+        q[k] = get()
+    return q
+
+
+def run_vqf(t_s, gyro, accel, mag_cal) -> np.ndarray | None:
+    """VQF (C++ batch), ENU earth frame, specific force as is; returns FRD → NED quaternions."""
+    try:
+        from vqf import VQF
+    except ImportError:
+        return None
+    ts = max(float(np.median(np.diff(t_s))), 1e-4)
+    out = VQF(ts).updateBatch(np.ascontiguousarray(gyro), np.ascontiguousarray(accel),
+                              np.ascontiguousarray(np.nan_to_num(mag_cal * 1e6)))
+    return fr.quat_multiply(Q_NED_FROM_ENU, out["quat9D"])
+
+
+def _yaw_rotate(q_wxyz, angle_rad):
+    """``qz(angle) ∘ q``: the same attitude rotated about NED down (heading + angle)."""
+    half = 0.5 * np.asarray(angle_rad)
+    qz = np.stack([np.cos(half), 0 * half, 0 * half, np.sin(half)], axis=-1)
+    return fr.quat_multiply(qz, q_wxyz)
+
+
+# ---------------------------------------------------------------------------------------------
+# the estimate
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class AttitudeEstimate:
+    """Everything the stage computed (also what the benchmarks score)."""
+
+    t_ns: np.ndarray
+    t_s: np.ndarray
+    mode: str
+    mode_reason: str
+    reference: Reference
+    calibration: MagCalibration
+    result: af.AttitudeResult
+    settings: af.Settings
+    heading_deg: dict  # source -> (N,) device heading deg [-180, 180), NaN before init
+    quat_wxyz: dict  # source -> (N, 4) body FRD -> NED (where the source has an attitude)
+    single_gyro_result: af.AttitudeResult | None = None
+    notes: list = field(default_factory=list)
+
+
+def _synthetic_init_field(t_s, gyro, accel, settings: af.Settings):
+    """No magnetometer: a field consistent with heading 0 during the init window only (the filter
+    needs one to initialise), NaN afterwards — the heading is then relative to the start."""
+    end = int(np.searchsorted(t_s, t_s[0] + settings.init_window_s, side="left")) + 1
+    q, _ = _rough_attitude(t_s, gyro, accel, min(end, len(t_s)))
+    dip = math.radians(60.0)
+    ned = np.array([math.cos(dip), 0.0, math.sin(dip)]) * 50e-6
+    mag = np.full((len(t_s), 3), np.nan)
+    mag[: len(q)] = fr.quat_rotate(fr.quat_conjugate(q), np.tile(ned, (len(q), 1)))
+    return mag, 50e-6, 60.0
+
+
+def estimate(block: Block, s: AttitudeSettings) -> AttitudeEstimate:
+    t_ns, t_s, gyro, accel, mag = imu_frd(block)
+    mode, reason = detect_mode(block, s, t_s, gyro, accel)
+    ref = site_reference(block, s, int(t_ns[0]))
+    notes = []
+    has_mag = bool(np.isfinite(mag).all(axis=1).any())
+    cal = calibrate_mag(t_s, gyro, accel, mag, ref, s) if has_mag else MagCalibration(
+        note="no magnetometer")
+    notes.append(cal.note)
+    mag_cal = cal.apply(mag)
+    total, dip = ref.total_T, ref.dip_deg
+    if has_mag and cal.calibrated:
+        learnt_total, learnt_dip = learnt_reference(t_s, gyro, accel, mag_cal, cal.window_s, s)
+        mismatch = not np.isfinite(total) or abs(learnt_total / total - 1.0) > \
+            s.reference_mismatch_fraction or abs(learnt_dip - dip) > 10.0
+        if mode == "vehicle" or mismatch:
+            notes.append(f"reference field learnt from the calibration window: "
+                         f"{learnt_total * 1e9:.0f} nT, dip {learnt_dip:.1f}° "
+                         f"(WMM: {total * 1e9:.0f} nT, dip {dip:.1f}°)")
+            total, dip = learnt_total, learnt_dip
+    lat = math.radians(ref.lat_deg) if np.isfinite(ref.lat_deg) else math.radians(45.0)
+    gravity = float(normal_gravity_mps2(lat, ref.height_m))
+    make = af.vehicle_settings if mode == "vehicle" else af.Settings
+    kwargs = dict(easr_threshold_deg=s.easr_threshold_deg, gravity_mps2=gravity,
+                  declination_deg=ref.declination_deg,
+                  reference_field_T=float(total), reference_dip_deg=float(dip),
+                  mag_hard_iron_frd_T=tuple(cal.hard_iron_frd_T),
+                  mag_soft_iron_correction=tuple(cal.soft_iron_correction.ravel()))
+    mag_in = mag
+    if not has_mag:
+        mag_in, total_syn, dip_syn = _synthetic_init_field(t_s, gyro, accel, af.Settings())
+        kwargs.update(reference_field_T=total_syn, reference_dip_deg=dip_syn,
+                      declination_deg=0.0)
+    settings = make(**kwargs)
+    res = af.run_attitude_filter(t_s, gyro, accel, mag_in, settings)
+    th = s.easr_threshold_deg
+    heading, quats = {}, {}
+    quats["filter"] = res.quat_wxyz
+    quats["ikf"] = res.ikf_quat_wxyz
+    k0 = res.init_index
+    q_gyro = np.full((len(t_s), 4), np.nan)
+    q_gyro[k0:] = integrate_gyro(t_s[k0:], gyro[k0:], res.init_quat_wxyz,
+                                 res.static_gyro_bias_frd_radps)
+    quats["gyro"] = q_gyro
+    if has_mag:
+        # the magnetic heading as an attitude: the IKF attitude turned about the vertical so
+        # that the field lies in magnetic north (+ declination) — same EASR heading function
+        m_ned = fr.quat_rotate(res.ikf_quat_wxyz, mag_cal)
+        azimuth = np.arctan2(m_ned[:, 1], m_ned[:, 0])
+        quats["mag"] = _yaw_rotate(res.ikf_quat_wxyz, math.radians(ref.declination_deg) - azimuth)
+    sg = None
+    if s.single_gyro and has_mag:
+        sg_settings = make(**{**kwargs, "single_gyro": True})
+        g1 = gyro.copy()
+        g1[:, :2] = 0.0
+        sg = af.run_attitude_filter(t_s, g1, accel, mag_in, sg_settings)
+        quats["single_gyro"] = sg.quat_wxyz
+    if s.peers and has_mag:
+        decl = math.radians(ref.declination_deg)
+        for name, q_peer in (("fusion", run_fusion(t_s, gyro, accel, mag_cal, gravity)),
+                             ("vqf", run_vqf(t_s, gyro, accel, mag_cal))):
+            if q_peer is not None:
+                quats[name] = _yaw_rotate(q_peer, decl)  # magnetic → true north
+    for name, q in quats.items():
+        h = np.full(len(t_s), np.nan)
+        ok = np.isfinite(q).all(axis=1)
+        if ok.any():
+            h[ok] = fr.device_heading_deg(q[ok], th)
+        heading[name] = h
+    return AttitudeEstimate(t_ns, t_s, mode, reason, ref, cal, res, settings, heading, quats, sg,
+                            [n for n in notes if n])
+
+
+# ---------------------------------------------------------------------------------------------
+# the stage
+# ---------------------------------------------------------------------------------------------
+def _decimation(t_s, max_rate_hz: float) -> int:
+    rate = 1.0 / max(float(np.median(np.diff(t_s))), 1e-6) if len(t_s) > 1 else 1.0
+    return max(1, int(math.ceil(rate / max_rate_hz - 1e-9)))
+
+
+def _any_per(flags: np.ndarray, step: int) -> np.ndarray:
+    n = (len(flags) // step) * step
+    head = flags[:n].reshape(-1, step).any(axis=1)
+    return np.concatenate([head, [flags[n:].any()]]) if n < len(flags) else head
+
+
+def _debounced_changes(t_s, flags, min_s):
+    """Indices where ``flags`` changes to a state that then lasts ≥ ``min_s``."""
+    f = flags.astype(np.int8)
+    edges = np.flatnonzero(np.diff(f)) + 1
+    if not edges.size:
+        return []
+    bounds = np.concatenate([edges, [len(f)]])
+    out, state = [], bool(f[0])
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        t_end = t_s[b] if b < len(t_s) else t_s[-1]
+        if t_end - t_s[a] >= min_s and bool(f[a]) != state:
+            out.append(int(a))
+            state = bool(f[a])
+    return out
+
+
+class AttitudeStage:
+    """Drift-free attitude filter: ``/heading/<source>``, ``/attitude/*``, ``/world/device``."""
+
+    name = "attitude"
+    Settings = AttitudeSettings
+
+    def __init__(self, settings: AttitudeSettings):
+        self.settings = settings
+
+    def wants(self, block: Block) -> bool:
+        imu = block.columns.get("/imu")
+        return imu is not None and len(imu["stamp_ns"]) > 2
+
+    def process(self, block: Block, sink) -> None:
+        s = self.settings
+        imu_t = block.columns["/imu"]["stamp_ns"]
+        if (imu_t.max() - imu_t.min()) / 1e9 < af.Settings().init_window_s + 0.1:
+            block.products["events"].add(int(imu_t.min()), "attitude: recording too short "
+                                         "to initialise the filter", "INFO")
+            return
+        est = estimate(block, s)
+        events = block.products["events"]
+        res, t_ns, t_s = est.result, est.t_ns, est.t_s
+        t_init = int(t_ns[res.init_index])
+        # one line per time: the .rrd keeps one TextLog row per timestamp and entity
+        events.add(t_ns[0], "; ".join([f"attitude: {est.mode} mode ({est.mode_reason}), "
+                                       f"reference {est.reference.source}"] + est.notes), "INFO")
+        events.add(t_init, "attitude: initialised "
+                   f"({'at rest' if res.static_init else 'in motion'})", "INFO")
+        # headings
+        step = _decimation(t_s, s.heading_max_rate_hz)
+        for name in HEADING_SOURCES:
+            h = est.heading_deg.get(name)
+            if h is None:
+                continue
+            ok = np.isfinite(h[::step])
+            sink.scalars(f"/heading/{name}", *break_wraps(t_ns[::step][ok], h[::step][ok]))
+        # Euler angles of the filter attitude, raw and EASR
+        q = est.quat_wxyz["filter"][::step]
+        ok = np.isfinite(q).all(axis=1)
+        tq = t_ns[::step][ok]
+        raw = np.degrees(np.column_stack(fr.quat_to_euler_zyx(q[ok])))
+        easr = fr.easr_euler(q[ok], s.easr_threshold_deg)
+        easr_deg = np.degrees(np.column_stack([easr.roll_rad, easr.pitch_rad, easr.heading_rad]))
+        names = ["roll", "pitch", "yaw"]
+        sink.scalars("/attitude/euler_raw", tq, raw, names)
+        sink.scalars("/attitude/euler_easr", tq, easr_deg, names)
+        # events: EASR crossings, interference intervals
+        active = res.easr_active
+        for k in _debounced_changes(t_s, active, s.easr_event_min_s):
+            events.add(t_ns[k], "attitude: EASR " + ("active (|pitch| > "
+                       f"{s.easr_threshold_deg:g}°)" if active[k] else "inactive"), "INFO")
+        interf = res.interference_detected
+        intervals = flags_to_intervals(t_s, interf)
+        for a, b in intervals:
+            ka, kb = np.searchsorted(t_s, a), np.searchsorted(t_s, b)
+            events.add(t_ns[ka], "magnetic interference start (field magnitude/dip)", "INFO")
+            events.add(t_ns[kb], f"magnetic interference end ({b - a:.1f} s)", "INFO")
+        # internals
+        istep = _decimation(t_s, s.internals_rate_hz)
+        ti = t_ns[::istep]
+        sink.scalars("/attitude/filter/heading_sigma_deg", ti, res.heading_sigma_deg[::istep])
+        sink.scalars("/attitude/filter/tilt_sigma_deg", ti, res.tilt_sigma_deg[::istep])
+        sink.scalars("/attitude/filter/gyro_bias_dps", ti,
+                     np.degrees(res.gyro_bias_frd_radps[::istep]), ["x", "y", "z"])
+        sink.scalars("/attitude/filter/ikf_heading_bias_rate_dps", ti,
+                     res.ikf_heading_bias_rate_degps[::istep])
+        sink.scalars("/attitude/filter/mag_perturbation_deg", ti,
+                     res.mag_perturbation_deg[::istep])
+        sink.scalars("/attitude/filter/field_ratio", ti, res.field_ratio[::istep])
+        sink.scalars("/attitude/filter/dip_deg", ti, res.dip_deg[::istep])
+        for flag in ("mag_trusted", "interference_detected", "easr_active", "at_rest"):
+            sink.scalars(f"/attitude/filter/{flag}", ti[: len(_any_per(getattr(res, flag), istep))],
+                         _any_per(getattr(res, flag), istep).astype(float))
+        self._log_device(block, sink, t_ns[::istep], est.quat_wxyz["filter"][::istep])
+        block.products["attitude"] = {
+            "t_ns": t_ns,
+            "heading_deg": est.heading_deg["filter"],
+            "heading_sigma_deg": res.heading_sigma_deg,
+            "quat_wxyz_frd2ned": res.quat_wxyz,
+            "mag_trusted": res.mag_trusted,
+            "interference": interf,
+            "easr_active": res.easr_active,
+            "mode": est.mode,
+            "easr_threshold_deg": s.easr_threshold_deg,
+            "init_index": res.init_index,
+            "sources": est.heading_deg,
+            "interference_intervals_ns": [(int(t_ns[np.searchsorted(t_s, a)]),
+                                           int(t_ns[np.searchsorted(t_s, b)]))
+                                          for a, b in intervals],
+        }
+
+    @staticmethod
+    def _log_device(block: Block, sink, t_ns, q_frd2ned) -> None:
+        """``/world/device``: Transform3D (device FLU axes → local ENU) at the GPS position when
+        there is one, with a static axis triad (x red, y green, z blue, 1 m)."""
+        import rerun as rr
+
+        ok = np.isfinite(q_frd2ned).all(axis=1)
+        if not ok.any():
+            return
+        t_ns, q = t_ns[ok], q_frd2ned[ok]
+        q_flu2enu = fr.quat_multiply(fr.quat_multiply(fr.quat_conjugate(Q_NED_FROM_ENU), q),
+                                     Q_FRD_FROM_FLU)
+        translation = np.zeros((len(t_ns), 3))
+        fix = block.columns.get("/gps/fix")
+        if fix is not None and len(fix["stamp_ns"]):
+            from navscope.stages.basic import origin_of, to_enu
+
+            good = (fix["status"] >= 0) & np.isfinite(fix["lat_deg"])
+            if good.sum() > 1 and origin_of(block) is not None:
+                enu = to_enu(block, fix["lat_deg"][good], fix["lon_deg"][good],
+                             fix["height_m"][good])
+                translation = _interp_rows(t_ns.astype(float), fix["stamp_ns"][good].astype(
+                    float), enu)
+                translation = np.nan_to_num(translation)
+        xyzw = np.column_stack([q_flu2enu[:, 1:], q_flu2enu[:, :1]])
+        sink.static("/world/device/axes", rr.Arrows3D(
+            vectors=[[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]],
+            colors=[[230, 60, 60], [60, 200, 60], [60, 90, 230]]))
+        sink.rec.send_columns(
+            "/world/device",
+            indexes=[rr.TimeColumn("time", timestamp=t_ns.astype("datetime64[ns]"))],
+            columns=rr.Transform3D.columns(translation=translation.astype(np.float32),
+                                           quaternion=xyzw.astype(np.float32)))
+        sink.entities.add("/world/device")
+
+    def finish(self, sink) -> None:
+        pass
