@@ -1,0 +1,160 @@
+"""PNS stage and its metrics in replay: simulated pocket and hand-held walks with GPS only at the
+start (``--drop '/gps/**@60:'``), read back from the .rrd; user-profile persistence."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from estimators.pedestrian.speed_model import LinearSpeedModel, SpeedClassTable
+from navscope import profiles
+from navscope.checks import RrdData
+from navscope.cli import main
+from navscope.errors import UserError
+
+FAST = ["--set", "spp.enabled=false", "--set", "receiver.enabled=false",
+        "--set", "attitude.peers=false", "--set", "attitude.single_gyro=false"]
+
+
+def _simulate(tmp_path_factory, scenario: str, seconds: int) -> str:
+    path = tmp_path_factory.mktemp(scenario) / f"{scenario}.mcap"
+    assert main(["simulate", scenario, "-o", str(path), "--duration", str(seconds),
+                 "--seed", "1"]) == 0
+    return str(path)
+
+
+def _replay(mcap: str, rrd, *extra) -> RrdData:
+    code = main(["replay", mcap, "--save", str(rrd), "--drop", "/gps/**@60:",
+                 "--drop", "/gnss/**@60:", *FAST, *extra])
+    assert code == 0
+    return RrdData(rrd)
+
+
+def _metric(data: RrdData, name: str) -> float:
+    return float(data.series(f"/metrics/pns/{name}").values[-1])
+
+
+@pytest.fixture(scope="module")
+def pocket_mcap(tmp_path_factory):
+    return _simulate(tmp_path_factory, "pocket-walk", 120)
+
+
+@pytest.fixture(scope="module")
+def pocket(pocket_mcap, tmp_path_factory):
+    return _replay(pocket_mcap, tmp_path_factory.mktemp("rrd") / "pocket.rrd")
+
+
+@pytest.fixture(scope="module")
+def handheld(tmp_path_factory):
+    mcap = _simulate(tmp_path_factory, "handheld-walk", 120)
+    return _replay(mcap, tmp_path_factory.mktemp("rrd") / "handheld.rrd")
+
+
+def test_pocket_walk_steps_distance_and_tracks(pocket):
+    assert abs(_metric(pocket, "step_count_error_pct")) <= 1.0
+    assert _metric(pocket, "steps_true") > 150
+    assert _metric(pocket, "steps_detected") == pytest.approx(
+        _metric(pocket, "steps_true") + _metric(pocket, "step_count_error"))
+    # only 29 s of GPS (first fix at 31 s) whose Doppler speed aliases with the ≈ 2 Hz gait
+    # (instantaneous device velocity sampled at 1 Hz): a large calibration bias, bounded here
+    assert abs(_metric(pocket, "distance_error_pct")) <= 40.0
+    assert _metric(pocket, "gps_end_s") == pytest.approx(59.0, abs=1.0)
+    walked = _metric(pocket, "distance_walked_m")
+    assert 100.0 < walked < 250.0
+    assert _metric(pocket, "max_2d_error_m") < 0.5 * walked
+    for name in ("final_2d_error_m", "p95_2d_error_m", "walking_direction_error_mean_deg",
+                 "coef_mean_s", "coef_freq_m", "coef_std_s", "heading_offset_deg"):
+        assert np.isfinite(_metric(pocket, name)), name
+    # walking direction: the stride-averaged device heading + offset
+    assert _metric(pocket, "walking_direction_error_mean_deg") < 20.0
+    # one point per time on /world/pns, the map track and the per-time error series
+    world = pocket.series("/world/pns")
+    assert world.values.shape[1] == 3
+    assert np.all(np.diff(world.t_ns) > 0)
+    assert len(pocket.series("/map/pns").t_ns) == len(world.t_ns)
+    err = pocket.series("/errors/pns_2d_m")
+    assert np.nanmax(err.values[err.t_ns >= err.t_ns[0] + 60e9]) == pytest.approx(
+        _metric(pocket, "max_2d_error_m"), rel=0.05)
+    # the pocket device never moves: constrained mode, no constrained-only duplicate
+    assert "/world/pns_constrained" not in pocket.entities
+    steps = pocket.series("/pns/steps")
+    assert steps.values[-1] == _metric(pocket, "steps_detected")
+    assert np.all(np.diff(steps.values) == 1)
+    for entity in ("/pns/speed_mps", "/pns/features/mean_mps2", "/pns/features/freq_hz",
+                   "/pns/features/std_mps2", "/walking/heading", "/pns/coefficients",
+                   "/pns/step_events"):
+        assert entity in pocket.entities, entity
+    freq = pocket.series("/pns/features/freq_hz").values
+    walking = pocket.series("/pns/walking").values > 0.5
+    assert 1.5 < np.nanmedian(freq[walking]) < 2.5
+
+
+def test_handheld_walk_unconstrained_detects_moves(handheld):
+    assert abs(_metric(handheld, "step_count_error_pct")) <= 1.0
+    levels = handheld.text_levels("/events")
+    assert levels  # events were logged
+    assert "/world/pns_constrained" in handheld.entities
+    assert "/errors/pns_constrained_2d_m" in handheld.entities
+    assert "/pns/device_offset_deg" in handheld.entities
+    for name in ("max_2d_error_m", "constrained_max_2d_error_m",
+                 "walking_direction_error_mean_deg"):
+        assert np.isfinite(_metric(handheld, name)), name
+    world = handheld.series("/world/pns_constrained")
+    assert np.all(np.diff(world.t_ns) > 0)
+
+
+def test_stored_profile_round_trip_and_replay(tmp_path, pocket_mcap):
+    mcap = pocket_mcap
+    pdir = tmp_path / "profiles"
+    # GPS calibration stores the class table ...
+    _replay(mcap, tmp_path / "a.rrd", "--set", f"pns.profile_dir={pdir!s}",
+            "--set", "pns.save_profile=true", "--set", "pns.profile=walker")
+    stored = json.loads((pdir / "walker.json").read_text())
+    assert stored["format"] == profiles.FORMAT
+    assert sum(stored["samples"]) >= 10
+    # ... which a run without any GPS then uses (the no-GPS fallback)
+    code = main(["replay", mcap, "--save", str(tmp_path / "b.rrd"), "--drop", "/gps/**",
+                 *FAST, "--set", f"pns.profile_dir={pdir!s}", "--set", "pns.profile=walker",
+                 "--set", "pns.calibration=stored"])
+    assert code == 0
+    data = RrdData(tmp_path / "b.rrd")
+    assert "/world/pns" in data.entities
+    assert abs(_metric(data, "distance_error_pct")) < 40.0
+    assert "/pns/coefficients" not in data.entities  # a class table, not one (A, B, C)
+
+
+def test_no_calibration_gives_no_track(tmp_path, pocket_mcap):
+    code = main(["replay", pocket_mcap, "--save", str(tmp_path / "c.rrd"), "--drop", "/gps/**",
+                 *FAST, "--set", f"pns.profile_dir={tmp_path / 'none'!s}"])
+    assert code == 0
+    data = RrdData(tmp_path / "c.rrd")
+    assert "/world/pns" not in data.entities
+    assert "/pns/steps" in data.entities
+    assert "WARN" in data.text_levels("/events")
+
+
+def test_bad_settings_are_user_errors(tmp_path):
+    with pytest.raises(UserError, match="pns.mode"):
+        from navscope.stages.pns import PnsStage, PnsStageSettings
+
+        PnsStage(PnsStageSettings(mode="sideways"))
+    with pytest.raises(UserError, match="profile name"):
+        profiles.profile_path(tmp_path, "../x")
+
+
+def test_profile_merge_weights_by_samples(tmp_path):
+    edges = [1.8]
+    a = SpeedClassTable(edges, [LinearSpeedModel(0.1, 0.5, 0.2), None], "p")
+    b = SpeedClassTable(edges, [LinearSpeedModel(0.3, 0.5, 0.2),
+                                LinearSpeedModel(0.0, 0.7, 0.1)], "p")
+    profiles.save_profile(tmp_path, a, [10, 0])
+    merged, counts = profiles.merge(profiles.load_profile(tmp_path, "p"), b, [30, 5])
+    assert counts == [40, 5]
+    assert merged.models[0].coef_mean_s == pytest.approx(0.25)
+    assert merged.models[1].coef_freq_m == pytest.approx(0.7)
+    assert profiles.load_profile(tmp_path, "absent") is None
+    (tmp_path / "bad.json").write_text("{}")
+    with pytest.raises(UserError, match="unreadable"):
+        profiles.load_profile(tmp_path, "bad")
