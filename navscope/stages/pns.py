@@ -65,7 +65,6 @@ from navscope.series import break_wraps
 from navscope.stages.basic import COLORS, origin_of
 
 
-
 @dataclass
 class PnsStageSettings:
     enabled: bool = field(default=True, metadata={"doc": "run the pedestrian navigation system"})
