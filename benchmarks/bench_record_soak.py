@@ -1,0 +1,100 @@
+"""Soak benchmark of ``navscope record`` (not a timed test).
+
+Simulated MTi at 1 kHz (MTData2: counter, sample time, acceleration, rate of turn, magnetic
+field at 100 Hz, temperature and pressure at 50 Hz, status), a GPS sending NMEA + UBX NAV-PVT at
+1 Hz and a barometer at 50 Hz, all on pseudo-terminals; ``navscope record`` runs as a separate
+process for ``--minutes`` (default 10). Reported: messages lost (the simulators' ``sent`` logs
+against the recording: must be 0), the recorder's RSS over time (sampled from /proc every
+``--sample-s`` seconds), its CPU use (user+system time / wall time), and dropped bytes.
+
+    /tmp/venv/bin/python benchmarks/bench_record_soak.py --minutes 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from recorders.mcap_io import Recording
+from recorders.simdevices import SimBaro, SimGps, SimMti
+
+
+def _proc_stats(pid: int) -> tuple[float, float]:
+    """(RSS MiB, user+system CPU seconds) of a process."""
+    with open(f"/proc/{pid}/status") as f:
+        rss_kib = next(int(line.split()[1]) for line in f if line.startswith("VmRSS:"))
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    tick = os.sysconf("SC_CLK_TCK")
+    return rss_kib / 1024.0, (int(fields[11]) + int(fields[12])) / tick
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--minutes", type=float, default=10.0)
+    ap.add_argument("--sample-s", type=float, default=10.0)
+    ap.add_argument("--rate", type=int, default=1000, help="MTi rate Hz")
+    args = ap.parse_args(argv)
+    duration = args.minutes * 60.0
+    with tempfile.TemporaryDirectory() as d:
+        mti = SimMti(os.path.join(d, "mti"), rate_hz=args.rate, clock_ppm=30.0).start()
+        gps = SimGps(os.path.join(d, "gps"), protocol="mixed").start()
+        baro = SimBaro(os.path.join(d, "baro"), rate_hz=50).start()
+        out = os.path.join(d, "soak.mcap")
+        cmd = [sys.executable, "-m", "navscope.cli", "record", "--mti", mti.link_path,
+               "--mti-rate", str(args.rate), "--gps", gps.link_path, "--baro", baro.link_path,
+               "-o", out, "--duration", str(duration + 3)]
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for s in (mti, gps, baro):
+            if not s.wait_connected(60):
+                proc.kill()
+                print(proc.communicate())
+                return 1
+        t0 = time.monotonic()
+        samples = []
+        _, cpu0 = _proc_stats(proc.pid)
+        while time.monotonic() - t0 < duration:
+            time.sleep(min(args.sample_s, max(0.0, duration - (time.monotonic() - t0))))
+            rss, cpu = _proc_stats(proc.pid)
+            samples.append((time.monotonic() - t0, rss, cpu))
+            print(f"  t={samples[-1][0]:7.1f} s  RSS {rss:7.1f} MiB  CPU {cpu - cpu0:7.1f} s  "
+                  f"mti sent {len(mti.sent)}", flush=True)
+        for s in (mti, gps, baro):
+            s.stop()
+        stdout, stderr = proc.communicate(timeout=120)
+        rec = Recording(out)
+        imu = rec.read_columns("/imu")
+        fixes = rec.read_columns("/gps/fix")
+        pressure = rec.read_columns("/baro")["pressure_Pa"]
+        lost_imu = len(mti.sent) - len(imu["stamp_ns"])
+        lost_fix = len(gps.sent) - len(fixes["stamp_ns"])
+        lost_baro = len(baro.sent) - len(pressure)
+        acc, _ = mti.expected_imu(mti.sent)
+        values_ok = acc.shape == imu["accel_mps2"].shape and bool(
+            np.allclose(acc, imu["accel_mps2"], atol=1e-6))
+        t = np.array([s[0] for s in samples])
+        rss = np.array([s[1] for s in samples])
+        cpu = np.array([s[2] for s in samples]) - cpu0
+        half = len(rss) // 2
+        print(stdout.strip())
+        print(f"duration {duration:.0f} s, MTi {args.rate} Hz: sent {len(mti.sent)} IMU samples, "
+              f"{len(gps.sent)} GPS epochs, {len(baro.sent)} baro lines")
+        print(f"lost: imu {lost_imu}, gps {lost_fix}, baro {lost_baro}; values identical: "
+              f"{values_ok}; IMU strictly increasing stamps: "
+              f"{bool(np.all(np.diff(imu['stamp_ns']) > 0))}")
+        print(f"recorder RSS MiB: first {rss[0]:.1f}, max {rss.max():.1f}, last {rss[-1]:.1f}; "
+              f"second-half growth {rss[-1] - rss[half]:+.1f} MiB")
+        print(f"recorder CPU: {cpu[-1] / t[-1] * 100:.1f} % of one core on average "
+              f"({cpu[-1]:.1f} s over {t[-1]:.0f} s)")
+        print(f"file {os.path.getsize(out) / 1e6:.1f} MB, finalised {rec.finished}")
+        return 0 if lost_imu == lost_fix == lost_baro == 0 and values_ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
