@@ -46,9 +46,12 @@ def log_acquisition(
     t_ns: int,
     aided: bool = False,
     max_code_bins: int = 4096,
+    metrics: bool = True,
 ) -> None:
     """Log acquisition results (``estimators.acquisition.search.AcquisitionResult``) at time
-    ``t_ns`` (ns since the Unix epoch, UTC) on the ``time`` timeline."""
+    ``t_ns`` (ns since the Unix epoch, UTC) on the ``time`` timeline. ``metrics=False`` leaves
+    out the static ``/metrics/acquisition/...`` values (a replay stage that searches several
+    windows logs its own summary). The ``time`` of ``rec`` is left set to ``t_ns``."""
     stamp = np.datetime64(int(t_ns), "ns")
     rec.set_time("time", timestamp=stamp)
     name = "search_aided" if aided else "search"
@@ -76,7 +79,9 @@ def log_acquisition(
                      rr.TimeColumn("code_phase_samples", sequence=lags)],
             columns=rr.Scalars.columns(scalars=grid[d, :].astype(np.float64)),
         )
-        metrics = f"/metrics/acquisition/prn{int(r.prn):02d}"
+        if not metrics:
+            continue
+        prefix = f"/metrics/acquisition/prn{int(r.prn):02d}"
         values = {
             "detected": 1.0 if r.detected else 0.0,
             "cn0_dbhz": float(r.cn0_dbhz) if r.detected else float("nan"),
@@ -85,14 +90,27 @@ def log_acquisition(
             "metric": float(r.metric),
         }
         for key, value in values.items():
-            rec.log(f"{metrics}/{key}", rr.Scalars([value]), static=True)
+            rec.log(f"{prefix}/{key}", rr.Scalars([value]), static=True)
     prns = np.array([r.prn for r in results], dtype=np.float64)
     cn0 = np.array([r.cn0_dbhz if r.detected and np.isfinite(r.cn0_dbhz) else 0.0
                     for r in results])
     if prns.size:
         rec.log("/acquisition/cn0_dbhz", rr.BarChart(cn0, abscissa=prns))
-    rec.log("/metrics/acquisition/detected",
-            rr.Scalars([float(sum(bool(r.detected) for r in results))]), static=True)
+    if metrics:
+        rec.log("/metrics/acquisition/detected",
+                rr.Scalars([float(sum(bool(r.detected) for r in results))]), static=True)
+
+
+def logged_entities(results: Sequence, aided: bool = False) -> set[str]:
+    """Entity paths :func:`log_acquisition` writes for ``results`` (metrics excluded)."""
+    name = "search_aided" if aided else "search"
+    out = {"/acquisition/cn0_dbhz"} if len(results) else set()
+    for r in results:
+        if np.asarray(r.grid).size:
+            base = prn_entity(r.prn)
+            out.update({f"{base}/{name}", f"{base}/code_pooling", f"{base}/doppler_profile",
+                        f"{base}/code_profile"})
+    return out
 
 
 def acquisition_blueprint(prns: Iterable[int] = range(1, 33)) -> rrb.Blueprint:

@@ -63,34 +63,49 @@ def test_fft_grid_equals_serial_search():
     assert abs(lags[int(np.argmax(row))] - 1000) <= 1
 
 
-def _trials(cn0, tp, m, n_trials, seed, halfwidth):
-    """Run seeded trials; return (cell Pd, acquisition success rate, n_cells, step)."""
+def _trials(cn0, tp, m, n_trials, seed, halfwidth, fs=FS):
+    """Run seeded trials; return (cell Pd, acquisition success rate, n_cells).
+
+    Each trial: one PRN at a random whole-sample code phase and a random Doppler bin centre
+    (no straddle loss, so the theory's λ = 2·M·(C/N0)·Tp applies), random carrier phase, in
+    unit complex noise; success = detected, code phase within ±0.5 chip, Doppler within half a
+    bin."""
     rng = np.random.default_rng(seed)
     step = 1 / (2 * tp * 1e-3)
+    per_ms = int(round(fs * 1e-3))
     cfg = AcquisitionConfig(coherent_ms=tp, noncoherent=m, pfa=1e-3, refine=False,
                             window=SearchWindow(0.0, halfwidth, step), xcorr_protection=False)
-    eng = ParallelCodeSearch(FS, tp, prns=[5])
+    eng = ParallelCodeSearch(fs, tp, prns=[5])
     cell_hits = ok = 0
     n_cells = None
     for _ in range(n_trials):
-        k = int(rng.integers(0, 2046))
+        k = int(rng.integers(0, per_ms))
         fd = float(step * rng.integers(-int(halfwidth // step), int(halfwidth // step) + 1))
         sat = SatelliteSignal(prn=5, cn0_dbhz=cn0, code_phase_samples=k, doppler_hz=fd,
                               carrier_phase_rad=rng.uniform(0, 6.3), data=False,
                               code_doppler=False)
-        x = synthesize_if([sat], FS, tp * m * 2046, rng)
-        r = acquire(x, FS, [5], config=cfg, engine=eng)[0]
+        x = synthesize_if([sat], fs, tp * m * per_ms, rng)
+        r = acquire(x, fs, [5], config=cfg, engine=eng)[0]
         n_cells = r.n_cells
         d = int(np.argmin(np.abs(r.doppler_bins_hz - fd)))
         cell_hits += r.grid[d, k] > r.threshold
-        chip_err = abs(((r.code_phase_samples - k + 1023) % 2046) - 1023) / 2
+        lag_err = ((r.code_phase_samples - k + per_ms // 2) % per_ms) - per_ms // 2
+        chip_err = abs(lag_err) * 1.023e6 / fs
         ok += r.detected and chip_err <= 0.5 and abs(r.doppler_hz - fd) <= step / 2
+    eng.close()
     return cell_hits / n_trials, ok / n_trials, n_cells
 
 
-@pytest.mark.parametrize("cn0,tp,m,halfwidth", [(45.0, 1, 1, 2000.0), (30.0, 10, 10, 100.0)])
-def test_measured_pd_matches_theory(cn0, tp, m, halfwidth):
-    pd_cell, pd_acq, n_cells = _trials(cn0, tp, m, 200, int(cn0), halfwidth)
+@pytest.mark.parametrize("cn0,tp,m,halfwidth,fs,trials", [
+    (45.0, 1, 1, 2000.0, FS, 400),
+    (30.0, 10, 10, 100.0, 1.023e6, 200),
+    # 22 dB-Hz: the smallest M at Tp = 20 ms with theory Pd ≥ 0.9 (0.93), so that a wrong
+    # statistic shows; 1 sample per chip (whole-sample delays align exactly with a lag). Fewer
+    # trials to keep the suite fast; benchmarks/report_acquisition.py runs 400 of each.
+    (22.0, 20, 13, 50.0, 1.023e6, 120),
+])
+def test_measured_pd_matches_theory(cn0, tp, m, halfwidth, fs, trials):
+    pd_cell, pd_acq, n_cells = _trials(cn0, tp, m, trials, int(cn0), halfwidth, fs)
     theory = float(detection.detection_probability(cn0, tp * 1e-3, m, 1e-3, n_cells))
     assert theory >= 0.9  # the configuration the theory recommends
     assert pd_cell == pytest.approx(theory, abs=0.05)

@@ -17,13 +17,17 @@ Two implementations:
   from dwell to dwell (the approximation: the real noise maxima of successive dwells are
   correlated). With a grid-wide Pfa the noise maximum rarely matters (it exceeds the threshold with
   probability Pfa); with a per-cell Pfa it is what sets the result. Validated against the full
-  grid in tests/test_acquisition.py.
+  grid in tests/test_acquisition.py. Compiled (numba) and split over threads: the Fig. 2.21
+  table (14 C/N0 × 3 Tp × 10 000 trials, ≈ 0.5 G dwells) takes ≈ 5 s.
 """
 
 from __future__ import annotations
 
+import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy import stats
 
@@ -55,42 +59,106 @@ def required_duration_semi_analytic(
     pfa: float = 1e-5,
     pfa_scope: str = "grid",
     max_duration_s: float = 60.0,
-    chunk_dwells: int = 256,
     thresholds: np.ndarray | None = None,
+    workers: int = 2,
 ) -> np.ndarray:
     """Signal duration (s) each of ``trials`` acquisitions needed; ``inf`` beyond
-    ``max_duration_s``. ``thresholds`` may pass precomputed :func:`thresholds_per_dwell`."""
+    ``max_duration_s``. ``thresholds`` may pass precomputed :func:`thresholds_per_dwell`.
+
+    Per trial the signal cell's path ``S_k = Σ_{i≤k} |√λ1 + w_i|²`` is drawn dwell by dwell
+    (compiled loop, two normals per dwell). At a dwell where ``S_k`` exceeds the threshold the
+    noise maximum is drawn from its exact law: success when ``u < F_χ²(2k)(S_k)^(n−1)``
+    (``u`` uniform). ``F`` is monotone, so ``u < F(th_k)^(n−1)`` — the complement has
+    probability ≈ Pfa for a grid-wide Pfa — decides most dwells without evaluating ``F``; the
+    others evaluate ``log F`` exactly (regularised incomplete gamma). Trials are split into
+    ``workers`` chunks with generators spawned from ``rng`` (deterministic for a given ``rng``
+    state and ``workers``) run on as many threads."""
     tp_s = coherent_ms * 1e-3
-    max_dwells = int(np.ceil(max_duration_s / tp_s))
+    max_dwells = int(np.ceil(max_duration_s / tp_s - 1e-9))
     th = thresholds if thresholds is not None else thresholds_per_dwell(
         pfa, n_cells, max_dwells, pfa_scope)
     if th.size < max_dwells:
         raise ValueError("thresholds shorter than the maximum number of dwells")
-    amp = np.sqrt(2.0 * 10 ** (cn0_dbhz / 10) * tp_s)  # √λ1 per component (unit noise)
-    need = np.full(trials, np.inf)
-    active = np.arange(trials)
-    s_prev = np.zeros(trials)
-    k0 = 0
-    while active.size and k0 < max_dwells:
-        kc = min(chunk_dwells, max_dwells - k0)
-        re = rng.standard_normal((active.size, kc)) + amp
-        im = rng.standard_normal((active.size, kc))
-        s = s_prev[:, None] + np.cumsum(re * re + im * im, axis=1)
-        above = s > th[k0: k0 + kc][None, :]
-        rows, cols = np.nonzero(above)
-        success = np.zeros_like(above)
-        if rows.size:
-            dof = 2.0 * (k0 + cols + 1)
-            log_f = stats.chi2.logcdf(s[rows, cols], dof)
-            log_u = np.log(rng.random(rows.size))
-            success[rows, cols] = log_u < (n_cells - 1) * log_f
-        first = np.where(success.any(axis=1), np.argmax(success, axis=1), -1)
-        done = first >= 0
-        need[active[done]] = (k0 + first[done] + 1) * tp_s
-        s_prev = s[~done, -1]
-        active = active[~done]
-        k0 += kc
-    return need
+    th = np.ascontiguousarray(th[:max_dwells], dtype=np.float64)
+    k = np.arange(1, max_dwells + 1)
+    with np.errstate(divide="ignore"):
+        log_q = (n_cells - 1) * stats.chi2.logcdf(th, 2 * k)  # lower bound of log P(success)
+    amp = float(np.sqrt(2.0 * 10 ** (cn0_dbhz / 10) * tp_s))  # √λ1 per component (unit noise)
+    n_chunks = max(1, min(int(workers), int(trials)))
+    gens = rng.spawn(n_chunks)
+    bounds = np.linspace(0, trials, n_chunks + 1).astype(int)
+    dwells = np.empty(trials, dtype=np.int64)
+
+    def run(i):
+        _first_success(gens[i], amp, th, log_q, float(n_cells - 1),
+                       dwells[bounds[i]: bounds[i + 1]])
+
+    if n_chunks > 1:
+        with ThreadPoolExecutor(n_chunks) as pool:
+            list(pool.map(run, range(n_chunks)))
+    else:
+        run(0)
+    return np.where(dwells > 0, dwells * tp_s, np.inf)
+
+
+@numba.njit(cache=True, nogil=True)
+def _log_gamma_p(a, x):  # pragma: no cover - compiled
+    """log of the regularised lower incomplete gamma ``P(a, x)`` (series for x < a + 1, Lentz
+    continued fraction of ``Q`` otherwise; relative accuracy ≈ 1e-14)."""
+    if x <= 0.0:
+        return -np.inf
+    log_pref = -x + a * math.log(x) - math.lgamma(a)
+    if x < a + 1.0:
+        term = 1.0 / a
+        total = term
+        ap = a
+        for _ in range(100_000):
+            ap += 1.0
+            term *= x / ap
+            total += term
+            if term < total * 1e-16:
+                break
+        return log_pref + math.log(total)
+    tiny = 1e-300
+    b = x + 1.0 - a
+    c = 1.0 / tiny
+    d = 1.0 / b
+    h = d
+    for i in range(1, 100_000):
+        an = -i * (i - a)
+        b += 2.0
+        d = an * d + b
+        if abs(d) < tiny:
+            d = tiny
+        c = b + an / c
+        if abs(c) < tiny:
+            c = tiny
+        d = 1.0 / d
+        delta = d * c
+        h *= delta
+        if abs(delta - 1.0) < 1e-16:
+            break
+    q = math.exp(log_pref + math.log(h))
+    return math.log1p(-q) if q < 1.0 else -np.inf
+
+
+@numba.njit(cache=True, nogil=True)
+def _first_success(gen, amp, th, log_q, n_other, out):  # pragma: no cover - compiled
+    """Dwell count (1-based; 0 = never within ``th.size``) of the first success per trial."""
+    n_dwells = th.size
+    for i in range(out.size):
+        s = 0.0
+        res = 0
+        for k in range(n_dwells):
+            re = gen.standard_normal() + amp
+            im = gen.standard_normal()
+            s += re * re + im * im
+            if s > th[k]:
+                lu = math.log(gen.random())
+                if lu < log_q[k] or lu < n_other * _log_gamma_p(k + 1.0, 0.5 * s):
+                    res = k + 1
+                    break
+        out[i] = res
 
 
 def required_duration_full_grid(

@@ -17,9 +17,14 @@ Conventions (as gnss-sdr):
   sample power, but also right for the coloured noise of a real front end); χ²(2M) under H0 —
   thresholds from :mod:`estimators.acquisition.detection` with the Pfa of the whole grid.
 
-Speed: code FFTs (conjugated, complex64) and carrier tables are precomputed per engine; the
-carrier-wiped signal FFTs are shared by all PRNs with the same Doppler bins; all bins of a PRN go
-through one 2-D inverse FFT; PRNs run in a thread pool (numpy and scipy.fft release the GIL).
+Speed (see :class:`ParallelCodeSearch`): code FFTs (conjugated, complex64) and carrier tables
+are precomputed per engine; the carrier wipe-off of all bins is one outer product (or, for
+Tp > 1 ms, one compiled fold); the signal FFTs of all bins are one batched in-place FFT shared by
+all PRNs with the same bins; each PRN's bins × blocks go through one broadcast product and one
+batched in-place inverse FFT, ``|·|²`` is accumulated in float32 by a numba kernel; the PRNs are
+split over ``workers`` threads (scipy.fft and the kernels release the GIL), each with a reused
+scratch buffer. 32 PRNs × 41 bins × 1 ms at 4 Msps is ≈ 20 ms of CPU (pocketfft: ≈ 11 µs per
+4000-point transform, 1312 of them), ≈ 11 ms wall on two idle cores.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import lru_cache
 
+import numba
 import numpy as np
 import scipy.fft as sfft
 
@@ -37,6 +43,7 @@ from estimators.acquisition import detection
 from estimators.gnss.ca_code import CA_CHIP_RATE_HZ, ca_code_sampled
 
 _MAX_CHUNK_ELEMENTS = 4_000_000  # complex64 elements per signal-FFT chunk (32 MB)
+_MAX_TABLE_BYTES = 128_000_000  # cached carrier/fold phasor tables
 
 
 def default_doppler_step_hz(coherent_ms: float) -> float:
@@ -118,6 +125,18 @@ class ParallelCodeSearch:
     ``sample_rate_hz``: complex or real sample rate. ``coherent_ms``: Tp, whole ms 1–20.
     ``prns``: PRNs whose code FFTs are precomputed (others are added on first use).
     ``workers``: threads (defaults to the CPU count, at most 2 on this project's machines).
+
+    One search (:meth:`search_grids`) is, per chunk of Doppler bins and blocks:
+
+    1. carrier wipe-off and folding of all bins at once — for Tp = 1 ms (or an unfolded block)
+       the complex64 outer product ``E[f, n]·x[m, n]`` with the cached carrier table
+       ``E = exp(−j2πf·n/fs)``; for Tp > 1 ms folded ``E[f, r]·Σ_t P[f, t]·x[m, t, r]`` with
+       ``P = exp(−j2πf·t·1 ms)`` (a compiled kernel: BLAS's threads stall on a loaded machine),
+       identical to wiping the whole Tp block then summing its 1-ms periods;
+    2. one batched forward FFT (blocks × bins rows, ``workers`` threads, in place);
+    3. per PRN (PRNs split over the worker threads, each with its own scratch buffer): the
+       broadcast product with the PRN's conj code FFT, one batched in-place inverse FFT, and
+       ``Σ_m |·|²`` accumulated in float32 by a fused numba kernel into the output grid.
     """
 
     def __init__(self, sample_rate_hz: float, coherent_ms: int = 1,
@@ -135,10 +154,12 @@ class ParallelCodeSearch:
         self.block_samples = int(round(coherent_ms * per_ms))  # samples per coherent block
         self.fft_len = self.samples_per_ms if self.fold else self.block_samples
         self.n_code = self.samples_per_ms  # distinct code lags kept (one code period)
-        self.workers = workers or min(2, os.cpu_count() or 1)
+        self.workers = max(1, int(workers or min(2, os.cpu_count() or 1)))
         self._pool = ThreadPoolExecutor(self.workers) if self.workers > 1 else None
         self._code_fft: dict[int, np.ndarray] = {}
-        self._carrier: dict[tuple, np.ndarray] = {}
+        self._tables: dict[tuple, np.ndarray] = {}
+        self._table_bytes = 0
+        self._scratch: dict[int, np.ndarray] = {}
         for prn in prns:
             self.code_fft(prn)
 
@@ -159,52 +180,65 @@ class ParallelCodeSearch:
             return np.resize(one, n_samples)
         return ca_code_sampled(prn, self.sample_rate_hz, n_samples)
 
+    def _table(self, kind: str, freqs_hz: np.ndarray, n: int, dt_s: float) -> np.ndarray:
+        """Cached phasors ``exp(−j2πf·i·dt_s)``, complex64 [bins, n] (phase in float64)."""
+        key = (kind, n, freqs_hz.tobytes())
+        table = self._tables.get(key)
+        if table is None:
+            ph = (-2 * np.pi * dt_s) * np.outer(freqs_hz, np.arange(n, dtype=np.float64))
+            table = np.empty(ph.shape, np.complex64)
+            table.real = np.cos(ph)
+            table.imag = np.sin(ph)
+            if self._table_bytes + table.nbytes > _MAX_TABLE_BYTES:
+                self._tables.clear()
+                self._table_bytes = 0
+            self._tables[key] = table
+            self._table_bytes += table.nbytes
+        return table
+
     def carrier(self, freqs_hz: np.ndarray) -> np.ndarray:
         """Local carriers ``exp(−j2πf·n/fs)`` over one coherent block (complex64, bins × N)."""
-        key = (self.block_samples, tuple(np.round(freqs_hz, 6)))
-        table = self._carrier.get(key)
-        if table is None:
-            n = np.arange(self.block_samples, dtype=np.float64)
-            ph = -2 * np.pi * np.outer(freqs_hz, n) / self.sample_rate_hz
-            table = np.exp(1j * ph).astype(np.complex64)
-            if len(self._carrier) > 16:
-                self._carrier.clear()
-            self._carrier[key] = table
-        return table
+        freqs_hz = np.asarray(freqs_hz, dtype=np.float64)
+        return self._table("carrier", freqs_hz, self.block_samples, 1.0 / self.sample_rate_hz)
 
     # -- core ----------------------------------------------------------------------------
     def _signal_ffts(self, blocks: np.ndarray, freqs_hz: np.ndarray) -> np.ndarray:
         """FFTs of carrier-wiped (and folded) blocks: complex64 [blocks, bins, fft_len]."""
-        carriers = self.carrier(freqs_hz)
+        freqs_hz = np.ascontiguousarray(freqs_hz, dtype=np.float64)
         n_blocks = blocks.shape[0]
-        out = np.empty((n_blocks, len(freqs_hz), self.fft_len), dtype=np.complex64)
-        for b in range(n_blocks):
-            wiped = carriers * blocks[b][None, :]
-            if self.fold and self.coherent_ms > 1:
-                wiped = wiped.reshape(len(freqs_hz), self.coherent_ms, self.fft_len).sum(axis=1)
-            out[b] = sfft.fft(wiped, axis=1, workers=self.workers, overwrite_x=True)
-        return out
+        n_bins = freqs_hz.size
+        out = np.empty((n_blocks, n_bins, self.fft_len), dtype=np.complex64)
+        e = self._table("carrier", freqs_hz, self.fft_len, 1.0 / self.sample_rate_hz)
+        if self.fold and self.coherent_ms > 1:
+            p = self._table("fold", freqs_hz, self.coherent_ms, 1e-3)  # [bins, Tp]
+            x = blocks.reshape(n_blocks, self.coherent_ms, self.fft_len)
+            _fold_wipe(p, x, e, out)
+        else:
+            np.multiply(e[None, :, :], blocks[:, None, :], out=out)
+        return sfft.fft(out, axis=-1, workers=self.workers, overwrite_x=True)
 
-    def _correlate(self, spectra: np.ndarray, prn: int) -> np.ndarray:
-        """Σ over blocks of |IFFT(spectrum·conj(code FFT))|² for the first ``n_code`` lags."""
-        conj_code = self.code_fft(prn)
-        acc = None
-        for b in range(spectra.shape[0]):
-            prod = spectra[b] * conj_code[None, :]
-            corr = sfft.ifft(prod, axis=1, workers=1, overwrite_x=True)
-            if self.n_code != self.fft_len:
-                corr = corr[:, : self.n_code]
-            power = np.abs(corr)
-            np.square(power, out=power)
-            if acc is None:
-                acc = power
-            else:
-                acc += power
-        return acc
+    def _scratch_buffer(self, worker: int, shape: tuple[int, ...]) -> np.ndarray:
+        size = int(np.prod(shape))
+        buf = self._scratch.get(worker)
+        if buf is None or buf.size < size:
+            buf = np.empty(size, np.complex64)
+            self._scratch[worker] = buf
+        return buf[:size].reshape(shape)
+
+    def _correlate_into(self, spectra: np.ndarray, prns: Sequence[int],
+                        outs: Sequence[np.ndarray], add: bool, worker: int) -> None:
+        """For each PRN: ``out (+)= Σ_m |IFFT(spectra[m]·conj code FFT)|²`` over the first
+        ``n_code`` lags (``outs[i]`` float32 [bins, n_code])."""
+        buf = self._scratch_buffer(worker, spectra.shape)
+        for prn, out in zip(prns, outs, strict=True):
+            np.multiply(spectra, self.code_fft(prn)[None, None, :], out=buf)
+            corr = sfft.ifft(buf, axis=-1, workers=1, overwrite_x=True)
+            _power_sum(corr, out, add)
 
     def blocks(self, samples: np.ndarray, noncoherent: int, offset_ms: int = 0) -> np.ndarray:
         """View of ``noncoherent`` consecutive coherent blocks (complex64 [M, N]) starting
-        ``offset_ms`` ms after the first sample. Raises ValueError if the data is too short."""
+        ``offset_ms`` ms after the first sample. Raises ValueError if the data is too short.
+        Real samples give a complex64 copy (imaginary part 0)."""
         start = int(round(offset_ms * self.sample_rate_hz * 1e-3))
         need = start + noncoherent * self.block_samples
         if samples.shape[0] < need:
@@ -222,31 +256,61 @@ class ParallelCodeSearch:
         prn_freqs: dict[int, np.ndarray],
         noncoherent: int = 1,
         offset_ms: int = 0,
+        out: np.ndarray | None = None,
     ) -> dict[int, np.ndarray]:
         """Raw statistic grids ``T`` (float32 [doppler, code_phase], not normalised) for each PRN
         of ``prn_freqs`` (PRN → Doppler bins relative to the carrier to wipe, Hz, IF included).
 
-        PRNs with the same bins share the signal FFTs; Doppler bins are processed in chunks to
-        bound memory."""
+        PRNs with the same bins share the signal FFTs; bins and blocks are processed in chunks
+        of at most ``_MAX_CHUNK_ELEMENTS`` complex samples to bound memory. ``out``: optional
+        float32 array [PRNs, bins, n_code] (PRNs in the order of ``prn_freqs``, all with the
+        same number of bins) to write into instead of a fresh allocation — the returned grids
+        are then views of it (a warm receiver loop reuses its buffers)."""
         blocks = self.blocks(samples, noncoherent, offset_ms)
-        groups: dict[tuple, list[int]] = {}
+        groups: dict[bytes, list[int]] = {}
+        freqs_of: dict[bytes, np.ndarray] = {}
         for prn, freqs in prn_freqs.items():
-            groups.setdefault(tuple(np.round(np.asarray(freqs, dtype=float), 6)), []).append(prn)
+            f = np.ascontiguousarray(np.round(np.asarray(freqs, dtype=np.float64), 6))
+            key = f.tobytes()
+            groups.setdefault(key, []).append(prn)
+            freqs_of[key] = f
+        prn_list = list(prn_freqs)
+        if out is not None:
+            sizes = {freqs_of[k].size for k in groups}
+            if (out.dtype != np.float32 or len(sizes) != 1 or
+                    out.shape != (len(prn_list), sizes.pop(), self.n_code)):
+                raise ValueError("out must be float32 [PRNs, bins, n_code]")
         grids: dict[int, np.ndarray] = {}
         for key, prns in groups.items():
-            freqs = np.array(key)
-            chunk = max(1, _MAX_CHUNK_ELEMENTS // (noncoherent * self.block_samples))
-            parts: dict[int, list[np.ndarray]] = {p: [] for p in prns}
-            for lo in range(0, len(freqs), chunk):
-                spectra = self._signal_ffts(blocks, freqs[lo: lo + chunk])
-                if self._pool is not None and len(prns) > 1:
-                    res = list(self._pool.map(lambda p, s=spectra: self._correlate(s, p), prns))
-                else:
-                    res = [self._correlate(spectra, p) for p in prns]
-                for p, r in zip(prns, res, strict=True):
-                    parts[p].append(r)
-            for p in prns:
-                grids[p] = parts[p][0] if len(parts[p]) == 1 else np.concatenate(parts[p])
+            freqs = freqs_of[key]
+            if out is not None:
+                for p in prns:
+                    grids[p] = out[prn_list.index(p)]
+            else:
+                stack = np.empty((len(prns), freqs.size, self.n_code), np.float32)
+                for i, p in enumerate(prns):
+                    grids[p] = stack[i]
+            rows = max(1, _MAX_CHUNK_ELEMENTS // self.fft_len)  # (block, bin) rows per chunk
+            bin_chunk = min(freqs.size, rows)
+            blk_chunk = max(1, min(noncoherent, rows // bin_chunk))
+            parts = [prns[w::self.workers] for w in range(self.workers)]
+            parts = [pp for pp in parts if pp]
+            for lo in range(0, freqs.size, bin_chunk):
+                hi = min(freqs.size, lo + bin_chunk)
+                for b0 in range(0, noncoherent, blk_chunk):
+                    spectra = self._signal_ffts(blocks[b0: b0 + blk_chunk], freqs[lo:hi])
+                    add = b0 > 0
+
+                    def job(w, s=spectra, lo=lo, hi=hi, add=add, parts=parts):
+                        pp = parts[w]
+                        self._correlate_into(s, pp, [grids[p][lo:hi] for p in pp], add, w)
+
+                    if self._pool is not None and len(parts) > 1:
+                        for f in [self._pool.submit(job, w) for w in range(len(parts))]:
+                            f.result()
+                    else:
+                        for w in range(len(parts)):
+                            job(w)
         return grids
 
     def close(self) -> None:
@@ -254,6 +318,46 @@ class ParallelCodeSearch:
         if self._pool is not None:
             self._pool.shutdown()
             self._pool = None
+
+
+@numba.njit(cache=True, nogil=True, fastmath=True)
+def _fold_wipe(p, x, e, out):  # pragma: no cover - compiled
+    """``out[m, b, r] = e[b, r]·Σ_t p[b, t]·x[m, t, r]`` (carrier wipe-off and fold of Tp
+    1-ms periods; complex64)."""
+    n_blk, n_t, n_r = x.shape
+    n_bins = p.shape[0]
+    for m in range(n_blk):
+        for b in range(n_bins):
+            dst = out[m, b]
+            for r in range(n_r):
+                dst[r] = 0
+            for t in range(n_t):
+                w = p[b, t]
+                src = x[m, t]
+                for r in range(n_r):
+                    dst[r] += w * src[r]
+            eb = e[b]
+            for r in range(n_r):
+                dst[r] *= eb[r]
+
+
+@numba.njit(cache=True, nogil=True, fastmath=True)
+def _power_sum(corr, out, add):  # pragma: no cover - compiled
+    """``out[b, k] (+)= Σ_m |corr[m, b, k]|²`` for k < out.shape[1] (float32 accumulation)."""
+    n_blk, n_bins, _ = corr.shape
+    n_k = out.shape[1]
+    for m in range(n_blk):
+        for b in range(n_bins):
+            row = corr[m, b]
+            dst = out[b]
+            if m == 0 and not add:
+                for k in range(n_k):
+                    v = row[k]
+                    dst[k] = v.real * v.real + v.imag * v.imag
+            else:
+                for k in range(n_k):
+                    v = row[k]
+                    dst[k] += v.real * v.real + v.imag * v.imag
 
 
 def _bit_offsets(coherent_ms: int, bit_aware: bool) -> list[int]:
@@ -322,20 +426,35 @@ def coherent_power(
     offset_ms: int = 0,
 ) -> float:
     """Statistic ``T = Σ_m |Y_m|²`` of one cell (time-domain correlation, any Doppler):
-    ``Y_m = Σ_n x[n]·c[n − k]·exp(−j2π(f_IF + f_D)n/fs)`` over block m."""
+    ``Y_m = Σ_n x[n]·c[n − k]·exp(−j2π(f_IF + f_D)n/fs)`` over block m.
+
+    With a whole number of samples per ms the carrier is factored as
+    ``exp(−j2πf·(i·L + r)/fs) = exp(−j2πf·i·1 ms)·exp(−j2πf·r/fs)`` (``L`` samples per ms), so
+    only ms-long tables are computed; the result is the same sum."""
     fs = float(sample_rate_hz)
-    per_ms = int(round(fs * 1e-3))
+    per_ms_f = fs * 1e-3
+    per_ms = int(round(per_ms_f))
     n_blk = coherent_ms * per_ms
     start = offset_ms * per_ms
     n = noncoherent * n_blk
-    x = np.asarray(samples[start: start + n], dtype=np.complex128)
+    x = np.asarray(samples[start: start + n])
     if x.shape[0] < n:
         raise ValueError("not enough samples for the requested dwell")
     code = ca_code_sampled(prn, fs, per_ms)
+    f = if_freq_hz + doppler_hz
+    if abs(per_ms_f - per_ms) < 1e-6:
+        r = np.arange(per_ms, dtype=np.float64)
+        local = np.roll(code, code_phase_samples) * np.exp(-2j * np.pi * f * r / fs)
+        # per-ms sums (elementwise, float64 accumulation; no BLAS threads)
+        ctype = np.complex128 if x.dtype in (np.float64, np.complex128) else np.complex64
+        z = (x.reshape(-1, per_ms) * local.astype(ctype)).sum(axis=1, dtype=np.complex128)
+        z *= np.exp(-2j * np.pi * f * 1e-3 * np.arange(z.size))
+        y = z.reshape(noncoherent, coherent_ms).sum(axis=1)
+        return float(np.sum(np.abs(y) ** 2))
+    x = x.astype(np.complex128)
     local = np.roll(np.resize(code, n), code_phase_samples)
     t = np.arange(n) / fs
-    y = (x * local * np.exp(-2j * np.pi * (if_freq_hz + doppler_hz) * t)).reshape(noncoherent,
-                                                                                 n_blk)
+    y = (x * local * np.exp(-2j * np.pi * f * t)).reshape(noncoherent, n_blk)
     return float(np.sum(np.abs(y.sum(axis=1)) ** 2))
 
 

@@ -147,8 +147,13 @@ def synthesize_if(
         if real:
             out += rng.standard_normal(n_samples)
         else:
-            out += np.sqrt(0.5) * (rng.standard_normal(n_samples)
-                                   + 1j * rng.standard_normal(n_samples))
+            # the same draws and arithmetic as out += √½·(re + j·im), without complex temporaries
+            re = rng.standard_normal(n_samples)
+            re *= np.sqrt(0.5)
+            out.real += re
+            re = rng.standard_normal(n_samples, out=re)
+            re *= np.sqrt(0.5)
+            out.imag += re
     return out.astype(np.float32 if real else np.complex64)
 
 

@@ -1,5 +1,6 @@
 """Pipeline stages (see :mod:`navscope.pipeline` for the stage interface), in run order."""
 
+from navscope.stages.acquisition import AcquisitionStage
 from navscope.stages.attitude import AttitudeStage
 from navscope.stages.attitude_metrics import AttitudeMetricsStage
 from navscope.stages.basic import GpsStage, SensorsStage, TruthStage
@@ -7,4 +8,4 @@ from navscope.stages.pns import PnsStage
 from navscope.stages.pns_metrics import PnsMetricsStage
 
 ALL = [SensorsStage, GpsStage, TruthStage, AttitudeStage, AttitudeMetricsStage, PnsStage,
-       PnsMetricsStage]
+       PnsMetricsStage, AcquisitionStage]
