@@ -75,10 +75,18 @@ class RrdData:
         self.start_ns = self._start()
 
     def _start(self) -> int:
-        tbl = self.store.reader(index="time").to_arrow_table()
-        times = tbl.column("time").to_numpy(zero_copy_only=False) if tbl.num_rows else []
-        times = np.asarray(times, "datetime64[ns]").astype(np.int64)
-        return int(times.min()) if len(times) else 0
+        """Earliest time of any data, from the chunks' own time columns (never a table joined
+        over all entities, which would be as large as entities × timestamps)."""
+        import pyarrow.compute as pc
+
+        start = None
+        for chunk in self.store.stream():
+            if chunk.is_static or "time" not in chunk.timeline_names:
+                continue
+            first = pc.min(chunk.to_record_batch().column("time")).value
+            if first is not None:
+                start = first if start is None else min(start, first)
+        return int(start) if start is not None else 0
 
     def series(self, entity: str) -> Series:
         if entity not in self._cache:
