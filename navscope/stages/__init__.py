@@ -4,8 +4,9 @@ from navscope.stages.acquisition import AcquisitionStage
 from navscope.stages.attitude import AttitudeStage
 from navscope.stages.attitude_metrics import AttitudeMetricsStage
 from navscope.stages.basic import GpsStage, SensorsStage, TruthStage
+from navscope.stages.hybrid import HybridStage
 from navscope.stages.pns import PnsStage
 from navscope.stages.pns_metrics import PnsMetricsStage
 
 ALL = [SensorsStage, GpsStage, TruthStage, AttitudeStage, AttitudeMetricsStage, PnsStage,
-       PnsMetricsStage, AcquisitionStage]
+       PnsMetricsStage, HybridStage, AcquisitionStage]
