@@ -10,6 +10,8 @@ from navscope.stages.pns import PnsStage
 from navscope.stages.pns_metrics import PnsMetricsStage
 from navscope.stages.receiver import ReceiverStage
 from navscope.stages.spp import SppStage
+from navscope.stages.vehicle import VehicleStage
 
 ALL = [SensorsStage, GpsStage, TruthStage, AttitudeStage, AttitudeMetricsStage, BaroStage,
-       SppStage, ReceiverStage, PnsStage, PnsMetricsStage, HybridStage, AcquisitionStage]
+       SppStage, ReceiverStage, PnsStage, PnsMetricsStage, HybridStage, VehicleStage,
+       AcquisitionStage]

@@ -1,0 +1,169 @@
+"""The thesis's simplified along-track INS for a land vehicle (thesis §6.2, eq. 6.7–6.10,
+THESIS_NOTES §5.2) and the IMU-to-car misalignment estimate.
+
+Public API::
+
+    car_axis_frd(azimuth_rad, elevation_rad) -> (3,)
+    along_track_inputs(quat_wxyz_frd2ned, accel_frd_mps2, gravity_mps2, car_axis)
+        -> AlongTrackInputs
+    integrate_along_track(t_s, accel_along_mps2, pitch_rad, heading_rad, speed0_mps=0,
+                          pos0_ned_m=0) -> (speed_mps (N,), pos_ned_m (N, 3))
+    MisalignmentEstimator().update(quat_wxyz_frd2ned, vel_ned_mps, yaw_rate_radps)
+
+Model (vehicle moving along its forward axis, lateral velocity neglected)::
+
+    v̇_AT = a_fwd − g·sin θ          ṗ_N = v_AT cos θ cos ψ
+    ṗ_E = v_AT cos θ sin ψ          ṗ_D = −v_AT sin θ
+
+with θ, ψ the pitch and heading *of the car's forward axis*, taken as known from the drift-free
+attitude filter. The car axis is not the IMU x axis (the IMU is mounted with an unknown
+misalignment): it is the unit vector ``car_axis`` in IMU FRD axes, so the car direction in NED is
+``u = R_b2n·car_axis`` (θ = asin(−u_D), ψ = atan2(u_E, u_N)) and ``a_fwd − g sin θ`` is computed as
+``u·(R_b2n f) + g·u_D`` — identical to eq. 6.7 when the IMU is aligned, and free of the
+``g·sin(misalignment)`` leak (0.34 m/s² per 2° of pitch misalignment) otherwise.
+
+Misalignment (estimated from GPS when moving): the GNSS velocity expressed in IMU axes,
+``R_b2nᵀ·v_gnss``, points along the car axis when the car neither slips nor turns; the estimator
+averages its unit vector over epochs with speed above ``min_speed_mps`` and |yaw rate| below
+``max_yaw_rate_radps`` (lever-arm velocity in turns excluded), optionally with an exponential
+forgetting time. Because it compares the *filter's* attitude with the GNSS course, it also absorbs
+a constant heading bias of the attitude filter (magnetometer calibration residual) — what the
+along-track model needs is exactly the direction of motion.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numba
+import numpy as np
+
+from estimators.frames import quat_to_rotmat
+
+
+def car_axis_frd(azimuth_rad: float, elevation_rad: float) -> np.ndarray:
+    """Unit vector of the car's forward axis in IMU FRD axes: azimuth about the IMU z (down)
+    axis from IMU x towards IMU y, elevation positive up."""
+    ce = math.cos(elevation_rad)
+    return np.array([ce * math.cos(azimuth_rad), ce * math.sin(azimuth_rad),
+                     -math.sin(elevation_rad)])
+
+
+class AlongTrackInputs(NamedTuple):
+    """Per IMU sample: car pitch θ (rad), heading ψ (rad), along-track acceleration
+    ``a_fwd − g sin θ`` (m/s²), car direction (N, 3) NED unit vectors."""
+
+    pitch_rad: np.ndarray
+    heading_rad: np.ndarray
+    accel_along_mps2: np.ndarray
+    dir_ned: np.ndarray
+
+
+def along_track_inputs(quat_wxyz_frd2ned, accel_frd_mps2, gravity_mps2,
+                       car_axis=(1.0, 0.0, 0.0)) -> AlongTrackInputs:
+    """Inputs of eq. 6.7–6.10 from the attitude filter's quaternion (N, 4) body FRD → NED and the
+    specific force (N, 3) FRD m/s² (module docstring); ``gravity_mps2`` scalar or (N,)."""
+    rot = quat_to_rotmat(np.asarray(quat_wxyz_frd2ned, float))
+    axis = np.asarray(car_axis, float)
+    axis = axis / np.linalg.norm(axis)
+    u = rot @ axis
+    f_n = np.einsum("nij,nj->ni", rot, np.asarray(accel_frd_mps2, float))
+    accel = np.einsum("ni,ni->n", u, f_n) + np.asarray(gravity_mps2, float) * u[:, 2]
+    pitch = np.arcsin(np.clip(-u[:, 2], -1.0, 1.0))
+    heading = np.arctan2(u[:, 1], u[:, 0])
+    return AlongTrackInputs(pitch, heading, accel, u)
+
+
+@numba.njit(cache=True)
+def _integrate(t, a, u, v0, p0, v_out, p_out):
+    v = v0
+    p = p0.copy()
+    v_out[0] = v
+    p_out[0] = p
+    for k in range(1, t.size):
+        dt = t[k] - t[k - 1]
+        v1 = v + a[k] * dt
+        vm = 0.5 * (v + v1)
+        for i in range(3):
+            p[i] += vm * u[k, i] * dt
+        v = v1
+        v_out[k] = v
+        p_out[k] = p
+
+
+def integrate_along_track(t_s, accel_along_mps2, pitch_rad, heading_rad, speed0_mps: float = 0.0,
+                          pos0_ned_m=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+    """Standalone (unaided) along-track INS, eq. 6.7–6.10: speed (N,) m/s and position (N, 3)
+    local NED metres (trapezoidal speed, rectangular direction)."""
+    t = np.ascontiguousarray(t_s, float)
+    th = np.asarray(pitch_rad, float)
+    ps = np.asarray(heading_rad, float)
+    u = np.ascontiguousarray(np.column_stack([np.cos(th) * np.cos(ps), np.cos(th) * np.sin(ps),
+                                              -np.sin(th)]))
+    v = np.empty(t.size)
+    p = np.empty((t.size, 3))
+    _integrate(t, np.ascontiguousarray(accel_along_mps2, float), u, float(speed0_mps),
+               np.asarray(pos0_ned_m, float), v, p)
+    return v, p
+
+
+class MisalignmentEstimator:
+    """IMU-to-car misalignment from GNSS velocity while moving (module docstring).
+
+    ``update`` returns True when the epoch was used; ``car_axis`` is the current estimate
+    (IMU x axis until ``min_epochs`` epochs were used); ``azimuth_rad``/``elevation_rad`` are
+    its angles.
+    """
+
+    def __init__(self, min_speed_mps: float = 4.0, max_yaw_rate_radps: float = math.radians(3.0),
+                 min_epochs: int = 10, forgetting_s: float = math.inf):
+        self.min_speed_mps = min_speed_mps
+        self.max_yaw_rate_radps = max_yaw_rate_radps
+        self.min_epochs = min_epochs
+        self.forgetting_s = forgetting_s
+        self._sum = np.zeros(3)
+        self._weight = 0.0
+        self.epochs_used = 0
+        self._last_t = None
+
+    def update(self, quat_wxyz_frd2ned, vel_ned_mps, yaw_rate_radps: float = 0.0,
+               t_s: float | None = None) -> bool:
+        v = np.asarray(vel_ned_mps, float)
+        speed = float(np.linalg.norm(v))
+        if not np.isfinite(speed) or speed < self.min_speed_mps:
+            return False
+        if abs(yaw_rate_radps) > self.max_yaw_rate_radps:
+            return False
+        q = np.asarray(quat_wxyz_frd2ned, float)
+        if not np.all(np.isfinite(q)):
+            return False
+        v_b = quat_to_rotmat(q).T @ v / speed
+        if math.isfinite(self.forgetting_s) and t_s is not None and self._last_t is not None:
+            decay = math.exp(-(t_s - self._last_t) / self.forgetting_s)
+            self._sum *= decay
+            self._weight *= decay
+        self._last_t = t_s
+        self._sum += v_b
+        self._weight += 1.0
+        self.epochs_used += 1
+        return True
+
+    @property
+    def ready(self) -> bool:
+        return self.epochs_used >= self.min_epochs
+
+    @property
+    def car_axis(self) -> np.ndarray:
+        if not self.ready:
+            return np.array([1.0, 0.0, 0.0])
+        return self._sum / np.linalg.norm(self._sum)
+
+    @property
+    def azimuth_rad(self) -> float:
+        a = self.car_axis
+        return math.atan2(a[1], a[0])
+
+    @property
+    def elevation_rad(self) -> float:
+        return math.asin(-float(self.car_axis[2]))

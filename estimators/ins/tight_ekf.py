@@ -1,0 +1,646 @@
+"""The thesis's non-standard tight GPS/INS coupling for a land vehicle: a 9-state EKF on the
+along-track INS (thesis §6.2, eq. 6.21–6.25; THESIS_NOTES §5.2). Usable from two satellites.
+
+Public API::
+
+    TightSettings, TightEkf(settings, origin_lla, init: TightInit)
+        .propagate(t_start_s, t_end_s, ...)  (via run), .update_ins_speed(), .update_gnss(epoch),
+        .update_baro(height_m)
+    prepare_epochs(ephemerides, epochs) -> list[GnssEpoch]   (satellite states, vectorised)
+    select_satellites(epochs, mode) -> list[np.ndarray]       ("all" | "two_latest" | N)
+    geometry_ok(alpha, min_difference) -> bool
+    run_tight_ekf(t_s, inputs: AlongTrackInputs, epochs, settings, origin_lla, init,
+                  baro_t_s=None, baro_height_m=None) -> TightResult
+    BaroCalibration.fit(gps_t_s, gps_height_m, baro_t_s, baro_height_m, window_s)
+
+State (9, ``x``), units and models::
+
+    0:3 p   position, local curvilinear NED about ``origin_lla`` (m)       ṗ = v·u(θ, ψ) + w_p
+    3   v   true along-track speed (m/s)                          first-order GM (σ_v, τ_v)
+    4   sf  INS speed scale factor (−)                            first-order GM (σ_sf, 2 h)
+    5   b   INS speed bias (m/s)                 integrated GM: ḃ = d (+ a random walk for the
+                                                 short tilt-leak errors of manoeuvres)
+    6   d   INS speed-bias rate = along-track acceleration error (m/s²)   ḋ = −d/τ_d + w
+    7   cb  receiver clock bias c·δt (m)           two-state clock, continuous model from Allan
+    8   cd  receiver clock drift c·δṫ (m/s)        constants (ClockAllan, clock_process_noise_s2)
+
+Measurements:
+
+- INS along-track speed (eq. 6.23): ``v_INS = (1 + sf)·v + b + n`` at ``ins_speed_rate_hz``;
+- corrected pseudorange (eq. 6.24): ``ρ + c·δt_sat − I − T = |r_sat − r(p)| + cb + n`` (satellite
+  position/clock from :mod:`estimators.gnss.orbit` at the transmit time ``t_tag − ρ/c``, Sagnac
+  rotation over ``(ρ − cb)/c``, Klobuchar and Niell/Saastamoinen from
+  :mod:`estimators.gnss.atmosphere`);
+- satellite-corrected Doppler (eq. 6.25), in m/s: ``λ·f + e·v_sat − c·δṫ_sat = α·v − cd + n`` with
+  ``α = e_NED·u = cos E cos θ cos(Az − ψ) + sin E sin θ`` (Doppler positive when approaching);
+- optional barometric height on p_D: ``h0 − h_baro = p_D + n``.
+
+Closed loop: after every update the speed bias is fed back into the INS speed integrator
+(``v_INS −= b̂``, ``b̂ = 0``) and the bias rate into its acceleration (``a −= d̂``, ``d̂ = 0``) — both
+exact for the linear model. Position is propagated by the corrected INS speed
+``(v_INS − b̂)/(1 + sf)`` along ``u`` at the IMU rate (eq. 6.8–6.10).
+
+Geometry protection criterion (thesis §5.3.3, Fig. 6.16): the Doppler set is singular for
+(v, cd) when the projections α are equal (two satellites symmetric about the heading). Dopplers are
+used only when ``max α − min α ≥ geometry_min_alpha_difference`` (≥ 2 Dopplers); the decision is
+returned per epoch (``geometry_ok``). With the criterion off they are always used.
+
+Timing: GNSS measurements are processed at their true reception time ``t_tag − cb/c`` (receiver
+time tag corrected by the filter's clock bias), obtained by splitting the IMU interval that contains
+it. The IMU clock is not synchronised with GPS (offset ≤ 10 ms): the residual offset is treated as
+a timing noise ``imu_sync_sigma_s`` (a uniform ±10 ms is 5.8 ms 1σ) that inflates the pseudorange
+noise by ``σ_t·v`` and the Doppler noise by ``σ_t·|a|``.
+
+Heading errors (no heading state: pitch/heading are inputs): the Doppler noise carries the
+along-track model error ``v·cos E cos θ sin(Az − ψ)·σ_ψ`` (setting ``heading_sigma_deg``), and the
+position process noise a cross-track random walk of density ``v·σ_ψ·√τ_ψ`` (``heading_tau_s``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numba
+import numpy as np
+
+from estimators.earth import geodetic_to_ned, ned_to_geodetic
+from estimators.gnss.atmosphere import klobuchar_delay_m, tropo_delay_m
+from estimators.gnss.geodesy import geodetic_to_ecef, rot_ecef_to_ned
+from estimators.gnss.orbit import as_table, satellite_state, select_index_table, transmit_time
+from estimators.gnss.pvt import pseudorange_sigma_m
+from estimators.gnss.raw_sim import ClockAllan, clock_process_noise_s2
+from estimators.gnss.time import C_MPS, F_L1_HZ, OMEGA_E_RADPS
+
+from .along_track import AlongTrackInputs
+
+N_STATES = 9
+P_N, P_E, P_D, V_AT, SF, BIAS, BIAS_RATE, CLK_BIAS, CLK_DRIFT = range(9)
+STATE_NAMES = ("p_n_m", "p_e_m", "p_d_m", "v_at_mps", "speed_scale_factor", "speed_bias_mps",
+               "speed_bias_rate_mps2", "clock_bias_m", "clock_drift_mps")
+LAMBDA_L1_M = C_MPS / F_L1_HZ
+
+OSCILLATORS = {"tcxo": ClockAllan(2e-19, 7e-21, 2e-20), "ocxo": ClockAllan(8e-20, 2e-21, 4e-23),
+               "rubidium": ClockAllan(2e-20, 7e-24, 4e-29)}
+"""Allan constants h0, h−1, h−2 (Brown & Hwang, THESIS_NOTES §5.2)."""
+
+MEASUREMENT_SETS = ("doppler", "doppler+pseudorange")
+
+
+@dataclass
+class TightSettings:
+    """Tuning of the 9-state EKF (SI units; σ are 1-sigma, GM σ steady state)."""
+
+    oscillator: str = "tcxo"
+    speed_sigma_mps: float = 15.0
+    speed_tau_s: float = 600.0
+    scale_factor_sigma: float = 0.01
+    scale_factor_tau_s: float = 7200.0
+    bias_rate_sigma_mps2: float = 0.03
+    bias_rate_tau_s: float = 300.0
+    bias_random_walk_mps_rths: float = 0.1  # tilt-leak speed errors of manoeuvres (m/s/√s)
+    position_noise_mps: float = 0.3  # lateral-motion / heading model error, horizontal
+    vertical_noise_mps: float = 0.1
+    ins_speed_sigma_mps: float = 0.15
+    ins_speed_rate_hz: float = 10.0
+    pseudorange_sigma_m: float = 3.0  # at cn0_ref_dbhz
+    doppler_sigma_hz: float = 0.2  # at cn0_ref_dbhz
+    cn0_ref_dbhz: float = 45.0
+    heading_sigma_deg: float = 1.0
+    heading_tau_s: float = 10.0  # correlation time of the attitude filter's heading error
+    imu_sync_sigma_s: float = 0.0058
+    baro_sigma_m: float = 1.5
+    measurements: str = "doppler+pseudorange"
+    geometry_criterion: bool = True
+    geometry_min_alpha_difference: float = 0.2
+    innovation_gate_sigma: float = 5.0
+    elevation_mask_deg: float = 5.0
+    stationary_speed_mps: float = 0.3  # below: α·v ≈ 0, Dopplers observe the clock drift only
+    iono_alpha: tuple | None = None
+    iono_beta: tuple | None = None
+
+    def __post_init__(self):
+        if self.measurements not in MEASUREMENT_SETS:
+            raise ValueError(f"measurements must be one of {MEASUREMENT_SETS}")
+        if self.oscillator not in OSCILLATORS:
+            raise ValueError(f"oscillator must be one of {tuple(OSCILLATORS)}")
+
+
+@dataclass
+class GnssEpoch:
+    """One receiver epoch with the satellite states at transmit time (ECEF of that instant).
+
+    ``t_tag_s``: receiver time tag on the filter's time axis (s; the caller converts GPS tag to
+    the IMU time base), ``tow_s``: GPS time of week of the tag (for the ionosphere)."""
+
+    t_tag_s: float
+    tow_s: float
+    prn: np.ndarray
+    pseudorange_m: np.ndarray
+    doppler_hz: np.ndarray
+    cn0_dbhz: np.ndarray
+    sat_pos_ecef_m: np.ndarray
+    sat_vel_ecef_mps: np.ndarray
+    sat_clock_s: np.ndarray
+    sat_clock_drift_sps: np.ndarray
+
+
+def prepare_epochs(ephemerides, t_tag_s, week, tow_s, prn, pseudorange_m, doppler_hz,
+                   cn0_dbhz) -> list[GnssEpoch]:
+    """Satellite states for many epochs at once. ``prn`` etc. are lists (one array per epoch);
+    satellites without a valid ephemeris are dropped."""
+    ephs = list(ephemerides)
+    n = len(prn)
+    lens = np.array([len(p) for p in prn], int)
+    if lens.sum() == 0 or not ephs:
+        return [GnssEpoch(float(t_tag_s[k]), float(tow_s[k]), *([np.zeros(0)] * 4),
+                          np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0))
+                for k in range(n)]
+    ep = np.repeat(np.arange(n), lens)
+    prn_all = np.concatenate([np.asarray(p, int) for p in prn])
+    pr_all = np.concatenate([np.asarray(p, float) for p in pseudorange_m])
+    dop_all = np.concatenate([np.asarray(p, float) for p in doppler_hz])
+    cn0_all = np.concatenate([np.asarray(p, float) for p in cn0_dbhz])
+    wk = np.asarray(week, int)[ep]
+    tw = np.asarray(tow_s, float)[ep]
+    prns = np.arange(1, 33)
+    sel_table = select_index_table(ephs, prns, np.asarray(week, int), np.asarray(tow_s, float))
+    idx = np.full(prn_all.size, -1)
+    okp = (prn_all >= 1) & (prn_all <= 32)
+    idx[okp] = sel_table[ep[okp], prn_all[okp] - 1]
+    ok = (idx >= 0) & np.isfinite(pr_all)
+    table = as_table(ephs).take(idx[ok])
+    _, tx = transmit_time(table, wk[ok], tw[ok], pr_all[ok])
+    st = satellite_state(table, wk[ok], tx)
+    pos = np.full((prn_all.size, 3), np.nan)
+    vel = np.full((prn_all.size, 3), np.nan)
+    clk = np.full(prn_all.size, np.nan)
+    drf = np.full(prn_all.size, np.nan)
+    pos[ok], vel[ok], clk[ok], drf[ok] = st.pos_ecef_m, st.vel_ecef_mps, st.clock_bias_s, \
+        st.clock_drift_sps
+    starts = np.concatenate([[0], np.cumsum(lens)])
+    out = []
+    for k in range(n):
+        s = slice(starts[k], starts[k + 1])
+        m = ok[s]
+        out.append(GnssEpoch(float(t_tag_s[k]), float(tow_s[k]), prn_all[s][m], pr_all[s][m],
+                             dop_all[s][m], cn0_all[s][m], pos[s][m], vel[s][m], clk[s][m],
+                             drf[s][m]))
+    return out
+
+
+def select_satellites(prn_per_epoch, mode="all", cn0_per_epoch=None) -> list[np.ndarray]:
+    """PRNs given to the filter per epoch.
+
+    ``"all"``: every tracked satellite; ``"two_latest"``: the two most recently acquired (start of
+    their current continuous tracking run; ties to the higher PRN), as the thesis fed its filter;
+    an integer N: the N strongest by C/N0 (needs ``cn0_per_epoch``)."""
+    if mode == "all":
+        return [np.asarray(p, int) for p in prn_per_epoch]
+    if mode == "two_latest":
+        acquired: dict[int, int] = {}
+        out = []
+        for k, prns in enumerate(prn_per_epoch):
+            prns = [int(p) for p in prns]
+            acquired = {p: acquired.get(p, k) for p in prns}
+            order = sorted(prns, key=lambda p: (acquired[p], p), reverse=True)
+            out.append(np.array(sorted(order[:2]), int))
+        return out
+    n = int(mode)
+    out = []
+    for k, prns in enumerate(prn_per_epoch):
+        prns = np.asarray(prns, int)
+        cn0 = np.asarray(cn0_per_epoch[k], float) if cn0_per_epoch is not None else -prns
+        out.append(np.sort(prns[np.argsort(-cn0, kind="stable")[:n]]))
+    return out
+
+
+def geometry_ok(alpha, min_difference: float) -> bool:
+    """Geometry protection criterion on the Doppler set: ``max α − min α ≥ min_difference``
+    (singular for (v, cd) when the projections coincide, thesis §5.3.3)."""
+    a = np.asarray(alpha, float)
+    if a.size < 2:
+        return False
+    return float(a.max() - a.min()) >= min_difference
+
+
+@dataclass
+class TightInit:
+    """Initial state: position (lat, lon rad, h m), speed (m/s), clock bias (m) and drift (m/s),
+    and their σ (m, m/s, m, m/s)."""
+
+    lat_rad: float
+    lon_rad: float
+    height_m: float
+    speed_mps: float = 0.0
+    clock_bias_m: float = 0.0
+    clock_drift_mps: float = 0.0
+    sigma_pos_m: float = 10.0
+    sigma_speed_mps: float = 0.5
+    sigma_clock_bias_m: float = 10.0
+    sigma_clock_drift_mps: float = 1.0
+
+
+@numba.njit(cache=True)
+def _segment(t, a, u, k, t_from, t_to, v_ins, d_fb, sf, dp):
+    """Integrate the closed-loop INS speed and the position increment from ``t_from`` (within
+    sample interval ending at index k) to ``t_to``; sample k's acceleration and direction hold
+    over (t[k−1], t[k]]. Returns (v_ins, next k, mean direction (3,) weights summed in dp)."""
+    tt = t_from
+    umean = np.zeros(3)
+    total = 0.0
+    while k < t.size and tt < t_to:
+        t_end = min(t[k], t_to)
+        dt = t_end - tt
+        if dt > 0.0:
+            v1 = v_ins + (a[k] - d_fb) * dt
+            vm = 0.5 * (v_ins + v1) / (1.0 + sf)
+            for i in range(3):
+                dp[i] += vm * u[k, i] * dt
+                umean[i] += u[k, i] * dt
+            total += dt
+            v_ins = v1
+        tt = t_end
+        if t_end >= t[k]:
+            k += 1
+    if total > 0.0:
+        for i in range(3):
+            umean[i] /= total
+    return v_ins, k, umean
+
+
+@numba.njit(cache=True)
+def _predict_nb(x, P, dt, u, prm):
+    """Covariance/mean prediction over ``dt`` (see TightEkf.predict_covariance); ``prm`` from
+    TightEkf._prm. In place."""
+    n = 9
+    phi = np.eye(n)
+    q = np.zeros((n, n))
+    av = math.exp(-dt / prm[1])
+    for i in range(3):
+        phi[i, 3] = u[i] * dt
+    phi[3, 3] = av
+    asf = math.exp(-dt / prm[3])
+    phi[4, 4] = asf
+    ad = math.exp(-dt / prm[5])
+    phi[5, 6] = prm[5] * (1.0 - ad)
+    phi[6, 6] = ad
+    phi[7, 8] = dt
+    qv = prm[0] ** 2 * (1.0 - av * av)
+    q[3, 3] = qv
+    for i in range(3):
+        q[i, 3] = q[3, i] = u[i] * qv * dt / 2.0
+        for j in range(3):
+            q[i, j] = u[i] * u[j] * qv * dt * dt / 3.0
+    ln = math.hypot(u[0], u[1])
+    if ln > 1e-6:
+        l0, l1 = -u[1] / ln, u[0] / ln
+        qlat = (x[3] * prm[9]) ** 2 * prm[10] * dt
+        q[0, 0] += l0 * l0 * qlat
+        q[0, 1] += l0 * l1 * qlat
+        q[1, 0] += l0 * l1 * qlat
+        q[1, 1] += l1 * l1 * qlat
+    q[0, 0] += prm[7] ** 2 * dt
+    q[1, 1] += prm[7] ** 2 * dt
+    q[2, 2] += prm[8] ** 2 * dt
+    q[4, 4] = prm[2] ** 2 * (1.0 - asf * asf)
+    qd = prm[4] ** 2 * (1.0 - ad * ad)
+    q[6, 6] = qd
+    q[5, 5] = qd * dt * dt / 3.0 + prm[6] ** 2 * dt
+    q[5, 6] = q[6, 5] = qd * dt / 2.0
+    q[7, 7] = prm[11] * dt + prm[12] * dt * dt + prm[13] * dt ** 3
+    q[7, 8] = q[8, 7] = prm[14] * dt * dt
+    q[8, 8] = prm[15] * dt
+    x[3] *= av
+    x[4] *= asf
+    x[7] += x[8] * dt
+    P[:, :] = phi @ P @ phi.T + q
+
+
+@numba.njit(cache=True)
+def _scalar_update_nb(x, P, H, nu, r):
+    """Scalar Kalman update (Joseph form), in place."""
+    ph = P @ H
+    sv = H @ ph + r
+    k = ph / sv
+    for i in range(9):
+        x[i] += k[i] * nu
+    ikh = np.eye(9) - np.outer(k, H)
+    P[:, :] = ikh @ P @ ikh.T + np.outer(k, k) * r
+
+
+class TightEkf:
+    """Streaming 9-state EKF (module docstring). Time axis: the IMU's (s)."""
+
+    def __init__(self, settings: TightSettings, origin_lla: tuple[float, float, float],
+                 init: TightInit):
+        s = self.settings = settings
+        self.origin = (float(origin_lla[0]), float(origin_lla[1]), float(origin_lla[2]))
+        self.allan = OSCILLATORS[s.oscillator]
+        p0 = geodetic_to_ned(init.lat_rad, init.lon_rad, init.height_m, *self.origin)
+        self.x = np.zeros(N_STATES)
+        self.x[0:3] = p0
+        self.x[V_AT] = init.speed_mps
+        self.x[CLK_BIAS] = init.clock_bias_m
+        self.x[CLK_DRIFT] = init.clock_drift_mps
+        self.P = np.diag([init.sigma_pos_m**2] * 3 + [init.sigma_speed_mps**2,
+                                                      s.scale_factor_sigma**2, 0.5**2,
+                                                      s.bias_rate_sigma_mps2**2,
+                                                      init.sigma_clock_bias_m**2,
+                                                      init.sigma_clock_drift_mps**2])
+        self.v_ins = init.speed_mps  # closed-loop INS speed integrator (m/s)
+        self.accel_feedback_mps2 = 0.0  # accumulated bias-rate feedback
+        self.speed_correction_mps = 0.0  # accumulated speed-bias feedback (for logging)
+        self.accel_now = 0.0
+        self.gated = 0
+        self.divergences = 0
+        # the shared continuous clock model is a polynomial in dt: q11 = c1 dt + c2 dt² + c3 dt³,
+        # q12 = d2 dt², q22 = e1 dt — coefficients read off clock_process_noise_s2 once
+        q1, q2, q3 = (clock_process_noise_s2(d, self.allan) * C_MPS**2 for d in (1.0, 2.0, 3.0))
+        c = np.linalg.solve(np.array([[1.0, 1, 1], [2, 4, 8], [3, 9, 27]]),
+                            [q1[0, 0], q2[0, 0], q3[0, 0]])
+        self._prm = np.array([s.speed_sigma_mps, s.speed_tau_s, s.scale_factor_sigma,
+                              s.scale_factor_tau_s, s.bias_rate_sigma_mps2, s.bias_rate_tau_s,
+                              s.bias_random_walk_mps_rths, s.position_noise_mps,
+                              s.vertical_noise_mps, math.radians(s.heading_sigma_deg),
+                              s.heading_tau_s, c[0], c[1], c[2], q1[0, 1], q1[1, 1]])
+
+    # ---------------------------------------------------------------------------- predict
+    def predict_covariance(self, dt: float, u_mean) -> None:
+        """Propagate over ``dt`` s with the mean car direction ``u_mean`` (NED): Φ from the
+        models of the module docstring (GM, integrated GM, clock), Q their exact discrete
+        covariances (clock: :func:`estimators.gnss.raw_sim.clock_process_noise_s2`)."""
+        if dt <= 0.0:
+            return
+        _predict_nb(self.x, self.P, float(dt), np.asarray(u_mean, float), self._prm)
+
+    # ---------------------------------------------------------------------------- updates
+    def _update(self, z, h, H, R, gate=True) -> np.ndarray:
+        """Batch update; rows failing the innovation gate are dropped. Returns the used mask."""
+        z, h, H, R = np.atleast_1d(z), np.atleast_1d(h), np.atleast_2d(H), np.atleast_1d(R)
+        nu = z - h
+        PHt = self.P @ H.T
+        S_diag = np.einsum("ij,ji->i", H, PHt) + R
+        used = np.ones(nu.size, bool)
+        if gate:
+            used = np.abs(nu) <= self.settings.innovation_gate_sigma * np.sqrt(S_diag)
+            if used.size >= 3 and used.sum() < 0.5 * used.size:
+                # most rows disagree with the prediction: the filter, not the measurements, has
+                # diverged (INS speed error in a manoeuvre) -> accept them all, inflate P
+                used[:] = True
+                factor = float(np.median(nu**2 / S_diag))
+                self.P[0:7, :] *= math.sqrt(factor)
+                self.P[:, 0:7] *= math.sqrt(factor)
+                PHt = self.P @ H.T
+                self.divergences += 1
+            self.gated += int(np.count_nonzero(~used))
+        if not used.any():
+            return used
+        H, R, nu, PHt = H[used], R[used], nu[used], PHt[:, used]
+        S = H @ PHt + np.diag(R)
+        K = np.linalg.solve(S, PHt.T).T
+        self.x = self.x + K @ nu
+        ikh = np.eye(N_STATES) - K @ H
+        self.P = ikh @ self.P @ ikh.T + K @ np.diag(R) @ K.T
+        self._feedback()
+        return used
+
+    def _feedback(self) -> None:
+        """Closed loop: speed bias into the INS speed, bias rate into its acceleration."""
+        self.v_ins -= self.x[BIAS]
+        self.speed_correction_mps += self.x[BIAS]
+        self.x[BIAS] = 0.0
+        self.accel_feedback_mps2 += self.x[BIAS_RATE]
+        self.x[BIAS_RATE] = 0.0
+
+    def update_ins_speed(self) -> None:
+        x = self.x
+        H = np.zeros(N_STATES)
+        H[V_AT], H[SF], H[BIAS] = 1.0 + x[SF], x[V_AT], 1.0
+        h = (1.0 + x[SF]) * x[V_AT] + x[BIAS]
+        _scalar_update_nb(self.x, self.P, H, self.v_ins - h, self.settings.ins_speed_sigma_mps**2)
+        self._feedback()
+
+    def update_baro(self, height_m: float) -> bool:
+        H = np.zeros(N_STATES)
+        H[P_D] = 1.0
+        used = self._update(self.origin[2] - height_m, self.x[P_D], H,
+                            self.settings.baro_sigma_m**2)
+        return bool(used[0])
+
+    def position_lla(self) -> tuple[float, float, float]:
+        lat, lon, h = ned_to_geodetic(self.x[0:3], *self.origin)
+        return float(lat), float(lon), float(h)
+
+    def update_gnss(self, epoch: GnssEpoch, prns, pitch_rad: float, heading_rad: float,
+                    use_pseudorange: bool) -> dict:
+        """Pseudorange and Doppler update of the selected ``prns``; returns the decisions."""
+        s = self.settings
+        info = {"n_selected": 0, "n_pr": 0, "n_dop": 0, "geometry_ok": False,
+                "alpha_spread": float("nan"), "n_gated": 0}
+        sel = np.isin(epoch.prn, prns)
+        if not sel.any():
+            return info
+        lat, lon, h = self.position_lla()
+        user = geodetic_to_ecef(lat, lon, h)
+        cb = self.x[CLK_BIAS]
+        pr = epoch.pseudorange_m[sel]
+        tau = (pr - cb) / C_MPS
+        ang = OMEGA_E_RADPS * tau
+        ca, sa = np.cos(ang), np.sin(ang)
+        sp, sv = epoch.sat_pos_ecef_m[sel], epoch.sat_vel_ecef_mps[sel]
+        pos = np.column_stack([ca * sp[:, 0] + sa * sp[:, 1], -sa * sp[:, 0] + ca * sp[:, 1],
+                               sp[:, 2]])
+        vel = np.column_stack([ca * sv[:, 0] + sa * sv[:, 1], -sa * sv[:, 0] + ca * sv[:, 1],
+                               sv[:, 2]])
+        los = pos - user
+        rng = np.linalg.norm(los, axis=1)
+        e = los / rng[:, None]
+        e_ned = e @ rot_ecef_to_ned(lat, lon).T
+        el = np.arcsin(np.clip(-e_ned[:, 2], -1, 1))
+        az = np.arctan2(e_ned[:, 1], e_ned[:, 0])
+        vis = el >= math.radians(s.elevation_mask_deg)
+        if not vis.any():
+            return info
+        info["n_selected"] = int(vis.sum())
+        cth, sth = math.cos(pitch_rad), math.sin(pitch_rad)
+        u = np.array([cth * math.cos(heading_rad), cth * math.sin(heading_rad), -sth])
+        alpha = e_ned @ u
+        cn0 = epoch.cn0_dbhz[sel]
+        v = self.x[V_AT]
+        rows_z, rows_h, rows_H, rows_R, kinds = [], [], [], [], []
+        if use_pseudorange:
+            iono = (klobuchar_delay_m(lat, lon, el, az % (2 * np.pi), epoch.tow_s, s.iono_alpha,
+                                      s.iono_beta) if s.iono_alpha is not None
+                    and s.iono_beta is not None else np.zeros(el.size))
+            tropo = tropo_delay_m(lat, h, np.maximum(el, 0.01))
+            z = pr + C_MPS * epoch.sat_clock_s[sel] - iono - tropo
+            sig = pseudorange_sigma_m(cn0, s.pseudorange_sigma_m, s.cn0_ref_dbhz)
+            for i in np.flatnonzero(vis):
+                H = np.zeros(N_STATES)
+                H[0:3] = -e_ned[i]
+                H[CLK_BIAS] = 1.0
+                rows_z.append(z[i])
+                rows_h.append(rng[i] + cb)
+                rows_H.append(H)
+                rows_R.append(sig[i] ** 2 + (s.imu_sync_sigma_s * v) ** 2)
+                kinds.append(0)
+        dop_ok = np.isfinite(epoch.doppler_hz[sel]) & vis
+        if dop_ok.any():
+            moving = abs(v) >= s.stationary_speed_mps
+            spread = float(np.ptp(alpha[dop_ok])) if dop_ok.sum() >= 2 else 0.0
+            info["alpha_spread"] = spread
+            ok_geom = (not moving) or geometry_ok(alpha[dop_ok], s.geometry_min_alpha_difference)
+            info["geometry_ok"] = bool(ok_geom)
+            if ok_geom or not s.geometry_criterion:
+                z = (LAMBDA_L1_M * epoch.doppler_hz[sel] + np.sum(e * vel, axis=1)
+                     - C_MPS * epoch.sat_clock_drift_sps[sel])
+                sig_hz = pseudorange_sigma_m(cn0, s.doppler_sigma_hz, s.cn0_ref_dbhz)
+                dalpha = np.cos(el) * cth * np.abs(np.sin(az - heading_rad))
+                model = v * dalpha * math.radians(s.heading_sigma_deg)
+                for i in np.flatnonzero(dop_ok):
+                    H = np.zeros(N_STATES)
+                    H[V_AT] = alpha[i]
+                    H[CLK_DRIFT] = -1.0
+                    rows_z.append(z[i])
+                    rows_h.append(alpha[i] * v - self.x[CLK_DRIFT])
+                    rows_H.append(H)
+                    rows_R.append((LAMBDA_L1_M * sig_hz[i]) ** 2 + model[i] ** 2
+                                  + (s.imu_sync_sigma_s * self.accel_now * alpha[i]) ** 2)
+                    kinds.append(1)
+        if rows_z:
+            gated0 = self.gated
+            used = self._update(np.array(rows_z), np.array(rows_h), np.array(rows_H),
+                                np.array(rows_R))
+            kinds = np.array(kinds)
+            info["n_pr"] = int(np.count_nonzero(used & (kinds == 0)))
+            info["n_dop"] = int(np.count_nonzero(used & (kinds == 1)))
+            info["n_gated"] = self.gated - gated0
+        return info
+
+
+class TightResult(NamedTuple):
+    """Batch output. Filter samples (M,) at ``ins_speed_rate_hz``: ``t_s``, ``lat_rad``,
+    ``lon_rad``, ``height_m``, ``pos_ned_m`` (M, 3), ``speed_mps`` (estimated true along-track
+    speed), ``ins_speed_mps`` (closed-loop INS speed before correction by sf), ``state`` (M, 9),
+    ``sigma`` (M, 9) √diag P. Per GNSS epoch (K,): ``epoch_t_s``, ``n_selected``, ``n_pr``,
+    ``n_dop``, ``geometry_ok``, ``alpha_spread``, ``n_gated``; ``baro_used`` count."""
+
+    t_s: np.ndarray
+    lat_rad: np.ndarray
+    lon_rad: np.ndarray
+    height_m: np.ndarray
+    pos_ned_m: np.ndarray
+    speed_mps: np.ndarray
+    ins_speed_mps: np.ndarray
+    state: np.ndarray
+    sigma: np.ndarray
+    epoch_t_s: np.ndarray
+    n_selected: np.ndarray
+    n_pr: np.ndarray
+    n_dop: np.ndarray
+    geometry_ok: np.ndarray
+    alpha_spread: np.ndarray
+    n_gated: np.ndarray
+    baro_used: int
+
+
+def run_tight_ekf(t_s, inputs: AlongTrackInputs, epochs: list[GnssEpoch], selected_prns,
+                  settings: TightSettings, origin_lla, init: TightInit, t_start_s: float,
+                  baro_t_s=None, baro_height_m=None) -> TightResult:
+    """Batch filter from ``t_start_s`` (the IMU-time instant of ``init``) over the IMU samples
+    ``t_s`` with the along-track ``inputs``; ``epochs[k]`` uses ``selected_prns[k]``; barometric
+    heights (calibrated, m) at ``baro_t_s`` when given."""
+    s = settings
+    t = np.ascontiguousarray(t_s, float)
+    a = np.ascontiguousarray(inputs.accel_along_mps2, float)
+    u = np.ascontiguousarray(inputs.dir_ned, float)
+    ekf = TightEkf(s, origin_lla, init)
+    step = 1.0 / s.ins_speed_rate_hz
+    use_pr = s.measurements == "doppler+pseudorange"
+    ep_t = np.array([e.t_tag_s for e in epochs], float)
+    order = np.argsort(ep_t, kind="stable")
+    baro_t = np.asarray(baro_t_s, float) if baro_t_s is not None else np.zeros(0)
+    baro_h = np.asarray(baro_height_m, float) if baro_height_m is not None else np.zeros(0)
+    t_end = t[-1]
+    n_out = int((t_end - t_start_s) / step) + 1
+    out_t = np.full(n_out, np.nan)
+    out_x = np.full((n_out, N_STATES), np.nan)
+    out_sig = np.full((n_out, N_STATES), np.nan)
+    out_vins = np.full(n_out, np.nan)
+    kk = len(epochs)
+    e_sel, e_pr, e_dop, e_ok, e_spread, e_gate = (np.zeros(kk, int), np.zeros(kk, int),
+                                                  np.zeros(kk, int), np.zeros(kk, bool),
+                                                  np.full(kk, np.nan), np.zeros(kk, int))
+    k = int(np.searchsorted(t, t_start_s, side="right"))
+    tt = t_start_s
+    ie = int(np.searchsorted(ep_t[order], t_start_s, side="right"))
+    ib = int(np.searchsorted(baro_t, t_start_s, side="right"))
+    baro_used = 0
+    dp = np.zeros(3)
+    for j in range(n_out):
+        t_next = t_start_s + (j + 1) * step if j + 1 < n_out else t_end
+        while True:
+            # next event within this step: a GNSS epoch (at its true time) or a baro sample
+            t_gnss = (ep_t[order[ie]] - ekf.x[CLK_BIAS] / C_MPS) if ie < kk else math.inf
+            t_baro = baro_t[ib] if ib < baro_t.size else math.inf
+            t_ev = min(t_gnss, t_baro, t_next)
+            dp[:] = 0.0
+            v_ins, k_new, umean = _segment(t, a, u, k, tt, t_ev, ekf.v_ins,
+                                           ekf.accel_feedback_mps2, ekf.x[SF], dp)
+            ekf.accel_now = a[min(k, t.size - 1)] - ekf.accel_feedback_mps2
+            ekf.v_ins = v_ins
+            ekf.x[0:3] += dp
+            ekf.predict_covariance(t_ev - tt, umean)
+            k, tt = k_new, t_ev
+            if t_ev == t_next:
+                break
+            kidx = min(max(k, 0), t.size - 1)
+            if t_ev == t_gnss:
+                ei = order[ie]
+                ie += 1
+                pitch = math.asin(max(-1.0, min(1.0, -u[kidx, 2])))
+                heading = math.atan2(u[kidx, 1], u[kidx, 0])
+                info = ekf.update_gnss(epochs[ei], selected_prns[ei], pitch, heading, use_pr)
+                e_sel[ei], e_pr[ei], e_dop[ei] = info["n_selected"], info["n_pr"], info["n_dop"]
+                e_ok[ei], e_spread[ei] = info["geometry_ok"], info["alpha_spread"]
+                e_gate[ei] = info["n_gated"]
+            else:
+                if np.isfinite(baro_h[ib]):
+                    baro_used += int(ekf.update_baro(baro_h[ib]))
+                ib += 1
+        ekf.update_ins_speed()
+        out_t[j] = tt
+        out_x[j] = ekf.x
+        out_sig[j] = np.sqrt(np.maximum(np.diag(ekf.P), 0.0))
+        out_vins[j] = ekf.v_ins
+    lat, lon, h = ned_to_geodetic(out_x[:, 0:3], *ekf.origin)
+    return TightResult(out_t, lat, lon, h, out_x[:, 0:3], out_x[:, V_AT], out_vins, out_x,
+                       out_sig, ep_t, e_sel, e_pr, e_dop, e_ok, e_spread, e_gate, baro_used)
+
+
+@dataclass
+class BaroCalibration:
+    """Barometric height calibrated against GNSS heights: ``h = h_baro + offset_m`` (offset =
+    median of GNSS − baro height over the first ``window_s`` of GNSS fixes)."""
+
+    offset_m: float = float("nan")
+    samples: int = 0
+    extra: dict = field(default_factory=dict)
+
+    @classmethod
+    def fit(cls, gps_t_s, gps_height_m, baro_t_s, baro_height_m,
+            window_s: float = 60.0) -> BaroCalibration:
+        gt = np.asarray(gps_t_s, float)
+        gh = np.asarray(gps_height_m, float)
+        ok = np.isfinite(gh)
+        gt, gh = gt[ok], gh[ok]
+        if gt.size == 0:
+            return cls()
+        w = gt <= gt[0] + window_s
+        hb = np.interp(gt[w], np.asarray(baro_t_s, float), np.asarray(baro_height_m, float))
+        return cls(float(np.median(gh[w] - hb)), int(w.sum()))
+
+    def apply(self, baro_height_m):
+        return np.asarray(baro_height_m, float) + self.offset_m
