@@ -29,7 +29,7 @@ def _panels(*parts) -> rrb.Blueprint:
         *parts,
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(timeline="time", state="collapsed", play_state="paused"),
+        rrb.TimePanel(timeline="time", state="collapsed", play_state="following"),
     )
 
 
