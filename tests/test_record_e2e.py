@@ -4,7 +4,7 @@ pyserial exactly as with hardware, with unplug/replug and injected garbage.
 The simulated devices log what they sent (``sent``: samples whose frames were completely written
 while a host had the port open); the recording must contain every one of them — except those
 produced while unplugged — in order, without duplicates. Duration: ``NAVSCOPE_E2E_S`` (default
-10 s; the issue's 20 s with ``NAVSCOPE_E2E_S=20``).
+20 s as the issue says; shorter with ``NAVSCOPE_E2E_S=10`` while developing).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from recorders.devices import BaroDevice, GpsDevice, MtiDevice
 from recorders.mcap_io import Recording, RecordingWriter
 from recorders.simdevices import SimBaro, SimGps, SimMti
 
-E2E_S = float(os.environ.get("NAVSCOPE_E2E_S", "10"))
+E2E_S = float(os.environ.get("NAVSCOPE_E2E_S", "20"))
 GARBAGE = {
     # a false preamble with a plausible length, random bytes, a bad-checksum "frame"
     "mti": [b"\xfa\xff\x36\x20" + bytes(range(7, 40)), b"\x00\xfa\x13garbage\xfa\xff",
