@@ -52,13 +52,14 @@ def default_doppler_step_hz(coherent_ms: float) -> float:
 
 
 def doppler_bins_hz(center_hz: float, halfwidth_hz: float, step_hz: float) -> np.ndarray:
-    """Doppler bin centres (Hz): ``center ± k·step`` for all k with ``k·step ≤ halfwidth``
-    (symmetric about the centre; ``halfwidth`` 0 gives the centre alone)."""
+    """Doppler bin centres (Hz): ``center ± k·step`` for k = 0..K, K the smallest with
+    ``K·step + step/2 ≥ halfwidth`` so that the bins (each ± step/2) cover the whole window
+    (symmetric about the centre; ``halfwidth`` ≤ step/2 gives the centre alone)."""
     if step_hz <= 0:
         raise ValueError("Doppler step must be positive")
     if halfwidth_hz < 0:
         raise ValueError("Doppler half-width must be non-negative")
-    k = int(np.floor(halfwidth_hz / step_hz + 1e-9))
+    k = max(0, int(np.ceil(halfwidth_hz / step_hz - 0.5 - 1e-9)))
     return center_hz + step_hz * np.arange(-k, k + 1, dtype=np.float64)
 
 

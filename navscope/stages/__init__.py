@@ -1,6 +1,7 @@
 """Pipeline stages (see :mod:`navscope.pipeline` for the stage interface), in run order."""
 
 from navscope.stages.acquisition import AcquisitionStage
+from navscope.stages.aiding import AidingStage
 from navscope.stages.attitude import AttitudeStage
 from navscope.stages.attitude_metrics import AttitudeMetricsStage
 from navscope.stages.baro import BaroStage
@@ -13,5 +14,5 @@ from navscope.stages.spp import SppStage
 from navscope.stages.vehicle import VehicleStage
 
 ALL = [SensorsStage, GpsStage, TruthStage, AttitudeStage, AttitudeMetricsStage, BaroStage,
-       SppStage, ReceiverStage, PnsStage, PnsMetricsStage, HybridStage, VehicleStage,
+       SppStage, ReceiverStage, PnsStage, PnsMetricsStage, AidingStage, HybridStage, VehicleStage,
        AcquisitionStage]

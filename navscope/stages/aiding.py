@@ -1,0 +1,312 @@
+"""Aiding stage: sensor-aided acquisition (THESIS_NOTES §4, thesis §5) on the receiver epochs.
+
+Runs after ``pns``. For every ``/gnss/raw`` epoch (GPS satellites with an ephemeris on
+``/gnss/ephemeris``) and nothing from ``/truth/*`` in the estimation part:
+
+1. assistance position: the latest valid ``/gps/fix`` (else the nearest one), time = the epoch
+   tag; elevation/azimuth and the satellite Doppler from ephemeris there
+   (:func:`estimators.gnss.doppler.predict_doppler`);
+2. motion class (§5.3.1, 2 s variance of |accel| on ``/imu``) → user-Doppler span (±14 Hz
+   pedestrian, ±250 Hz vehicle/unknown), logged on ``/aiding/motion_span_hz``;
+3. **sensor prediction** (eq. 5.5/5.6, no satellite needed): direction of motion = the PNS walking
+   direction (``products["pns"]["walking_heading_deg"]``, circular mean over ``average_s``
+   centred on the epoch), path slope ``path_slope_deg``, speed = mean PNS speed over the same
+   window (0 when not walking) → ``/aiding/prnNN/user_doppler_pred_hz``;
+4. **two-satellite method** (eq. 5.7) on the measured Dopplers (receiver clock unknown): the
+   pair of tracked satellites with the largest ``|α1 − α2|`` (or the two strongest with
+   ``two_sat_pair = "strongest"``), geometry criterion ``min_alpha_difference`` (off with
+   ``geometry_criterion = false``) → along-track speed, LO Doppler and every satellite's user
+   Doppler (``/aiding/prnNN/two_sat_pred_hz``, ``/aiding/two_sat/speed_mps``,
+   ``/aiding/two_sat/lo_hz``, ``/aiding/two_sat/available``).
+
+Scoring (only here is truth read, when ``/truth/state`` and ``/truth/gnss`` exist): the reference
+user Doppler is the walker's (or car's) **mean motion over 1 s** — the ``/truth/state`` NED
+velocity averaged over ±0.5 s projected on the line of sight at the true position — and the
+instantaneous antenna user Doppler (``/truth/gnss`` ``doppler_user_hz``) is reported separately.
+Errors ``/aiding/prnNN/user_doppler_err_hz`` (sensor prediction − mean-motion truth) and
+``/aiding/prnNN/two_sat_err_hz``.
+
+Metrics (static, ``/metrics/aiding/...``, per satellite one level deeper ``prnNN/...``):
+``user_doppler_err_p95_hz`` (|error| p95 over epochs × satellites, mean-motion reference),
+``user_doppler_err_inst_p95_hz`` (instantaneous reference), ``user_doppler_err_max_hz``,
+``availability`` (fraction of epochs with satellites where the sensor prediction exists),
+``bins_unaided`` (user-Doppler bins at Tp = ``coherent_ms`` for the ±250 Hz span),
+``bins_motion`` (for the span of the motion class, the median epoch), ``bins_aided`` (for the
+p95 prediction error as half-width), ``two_sat_err_p95_hz``, ``two_sat_availability`` (over
+epochs with ≥ 2 satellites), ``two_sat_speed_err_p95_mps``, ``two_sat_lo_err_p95_hz``
+(against ``doppler_rx_clock_hz``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from estimators.aiding import user_doppler as ud
+from estimators.gnss.doppler import predict_doppler
+from estimators.gnss.geodesy import geodetic_to_ecef
+from estimators.gnss.orbit import select_ephemeris
+from navscope.pipeline import Block
+
+
+@dataclass
+class AidingSettings:
+    enabled: bool = field(default=True, metadata={
+        "doc": "predict the user Doppler of each satellite from the sensors (sensor-aided "
+               "acquisition)"})
+    average_s: float = field(default=1.0, metadata={
+        "doc": "window (s, centred on the epoch) of the PNS speed and walking direction means"})
+    path_slope_deg: float = field(default=0.0, metadata={
+        "doc": "path slope of the user's motion (deg, positive climbing) in eq. 5.5/5.6"})
+    coherent_ms: float = field(default=20.0, metadata={
+        "doc": "coherent integration Tp (ms) of the bins metrics (bins of 1/(2·Tp))"})
+    two_sat_pair: str = field(default="best", metadata={
+        "doc": "two-satellite pair: best (largest |α1 − α2| of the tracked) or strongest "
+               "(two highest C/N0)"})
+    geometry_criterion: bool = field(default=True, metadata={
+        "doc": "reject two-satellite pairs with |α1 − α2| below min_alpha_difference"})
+    min_alpha_difference: float = field(default=0.2, metadata={
+        "doc": "geometry protection criterion threshold on |α1 − α2| (dimensionless)"})
+    max_ephemeris_age_s: float = field(default=7200.0, metadata={
+        "doc": "an ephemeris is used within this many s of its reference time"})
+
+
+def _window_mean(t_ns, values, centres_ns, half_s, circular=False):
+    """Mean of ``values`` over [c − half, c + half] for each centre (NaN-aware; degrees when
+    ``circular``)."""
+    t = np.asarray(t_ns, np.int64)
+    lo = np.searchsorted(t, centres_ns - int(half_s * 1e9))
+    hi = np.searchsorted(t, centres_ns + int(half_s * 1e9), side="right")
+    v = np.asarray(values, float)
+    if circular:
+        z = np.exp(1j * np.radians(v))
+        ok = np.isfinite(z)
+        zc = np.concatenate([[0], np.cumsum(np.where(ok, z, 0))])
+        nc = np.concatenate([[0], np.cumsum(ok)])
+        s, n = zc[hi] - zc[lo], nc[hi] - nc[lo]
+        return np.where(n > 0, np.degrees(np.angle(s)), np.nan)
+    ok = np.isfinite(v)
+    vc = np.concatenate([[0.0], np.cumsum(np.where(ok, v, 0.0))])
+    nc = np.concatenate([[0], np.cumsum(ok)])
+    s, n = vc[hi] - vc[lo], nc[hi] - nc[lo]
+    return np.where(n > 0, s / np.maximum(n, 1), np.nan)
+
+
+def _p95(x) -> float:
+    x = np.abs(np.asarray(x, float))
+    x = x[np.isfinite(x)]
+    return float(np.percentile(x, 95)) if x.size else float("nan")
+
+
+class AidingStage:
+    """User-Doppler prediction (sensors, two satellites), errors and bins: ``/aiding/...``."""
+
+    name = "aiding"
+    Settings = AidingSettings
+
+    def __init__(self, settings: AidingSettings):
+        self.settings = settings
+
+    def wants(self, block: Block) -> bool:
+        return (self.settings.enabled and bool(block.messages.get("/gnss/raw"))
+                and bool(block.messages.get("/gnss/ephemeris")) and block.has("/gps/fix"))
+
+    # -- estimation (no truth) -------------------------------------------------------------
+    def predict(self, block: Block) -> dict:
+        s = self.settings
+        raw = block.messages["/gnss/raw"]
+        ephs = [e.ephemeris for e in block.messages["/gnss/ephemeris"]]
+        fix = block.columns["/gps/fix"]
+        ok_fix = (fix["status"] >= 0) & np.isfinite(fix["lat_deg"])
+        fix_t = np.asarray(fix["stamp_ns"], np.int64)[ok_fix]
+        fix_llh = np.stack([fix["lat_deg"][ok_fix], fix["lon_deg"][ok_fix],
+                            fix["height_m"][ok_fix]], -1)
+        t_ep = np.array([r.stamp_ns for r in raw], np.int64)
+        pns = block.products.get("pns")
+        if pns is not None and "speed_mps" in pns:
+            half = s.average_s / 2
+            speed = _window_mean(pns["t_ns"], pns["speed_mps"], t_ep, half)
+            walk = np.asarray(pns["walking"], float)
+            walking = _window_mean(pns["t_ns"], walk, t_ep, half) > 0.5
+            wh = np.where(np.asarray(pns["walking"], bool), pns["walking_heading_deg"], np.nan)
+            heading = _window_mean(pns["t_ns"], wh, t_ep, half, circular=True)
+            speed = np.where(walking, speed, 0.0)
+        else:
+            speed = heading = np.full(t_ep.size, np.nan)
+            walking = np.zeros(t_ep.size, bool)
+        att = block.products.get("attitude")
+        if att is not None and att.get("mode") == "vehicle":
+            # aligned vehicle IMU: the direction of motion is the filter heading
+            heading = _window_mean(att["t_ns"], att["heading_deg"], t_ep, s.average_s / 2,
+                                   circular=True)
+        span = np.full(t_ep.size, ud.USER_SPAN_VEHICLE_HZ)
+        imu = block.columns.get("/imu")
+        if imu is not None and len(imu["stamp_ns"]) > 10:
+            ti = np.asarray(imu["stamp_ns"], np.int64)
+            fs = 1e9 / float(np.median(np.diff(ti)))
+            motion, _ = ud.recognise_motion(np.linalg.norm(imu["accel_mps2"], axis=1), fs)
+            k = np.clip(np.searchsorted(ti, t_ep), 0, ti.size - 1)
+            span = ud.user_doppler_span_hz(motion[k])
+        slope = math.radians(s.path_slope_deg)
+        epochs = []
+        for i, r in enumerate(raw):
+            gps = np.asarray(r.system) == ord("G")
+            prns = np.asarray(r.prn, int)[gps]
+            sel = [select_ephemeris(ephs, int(p), int(r.week), float(r.rcv_tow_s),
+                                    s.max_ephemeris_age_s) for p in prns]
+            keep = np.array([e is not None for e in sel], bool)
+            if not keep.any() or not fix_t.size:
+                epochs.append(None)
+                continue
+            j = int(np.searchsorted(fix_t, r.stamp_ns, side="right")) - 1
+            j = j if j >= 0 else 0
+            lat, lon, h = fix_llh[j]
+            pos = geodetic_to_ecef(math.radians(lat), math.radians(lon), h)
+            orbits = [e for e in sel if e is not None]
+            f_sat, el, az = predict_doppler(orbits, int(r.week), float(r.rcv_tow_s), pos)
+            f_sat, el, az = (np.asarray(a, float).reshape(-1) for a in (f_sat, el, az))
+            meas = np.asarray(r.doppler_hz, float)[gps][keep]
+            cn0 = np.asarray(r.cn0_dbhz, float)[gps][keep]
+            psi = math.radians(heading[i]) if np.isfinite(heading[i]) else math.nan
+            if not walking[i] and np.isfinite(speed[i]):
+                pred = np.zeros(el.size)  # idle pedestrian: no user motion
+            else:
+                pred = ud.predict_user_doppler_hz(el, az, speed[i], psi, slope)
+            ep = {"t_ns": int(r.stamp_ns), "prn": prns[keep], "el": el, "az": az,
+                  "f_sat": f_sat, "pred": pred, "span": float(span[i]), "pos": pos,
+                  "two_sat": None, "two_sat_pred": np.full(el.size, np.nan)}
+            if el.size >= 2 and np.isfinite(psi):
+                alpha = ud.alpha_projection(el, az, psi, slope)
+                resid = meas - f_sat
+                if s.two_sat_pair == "strongest":
+                    idx = np.argsort(-cn0)[:2]
+                else:
+                    idx = np.arange(el.size)
+                sol = ud.two_satellite_solve(resid[idx], alpha[idx], s.min_alpha_difference,
+                                             s.geometry_criterion)
+                ep["two_sat"] = sol
+                ep["two_sat_pred"] = ud.two_satellite_predict(sol, alpha)
+            epochs.append(ep)
+        return {"epochs": epochs, "speed_mps": speed, "heading_deg": heading}
+
+    # -- logging and scoring ---------------------------------------------------------------
+    def process(self, block: Block, sink) -> None:
+        s = self.settings
+        res = self.predict(block)
+        block.products["aiding"] = res
+        eps = [e for e in res["epochs"] if e is not None]
+        if not eps:
+            block.products["events"].add(block.start_ns, "aiding: no epoch with ephemeris",
+                                         "WARN")
+            return
+        prns = sorted({int(p) for e in eps for p in e["prn"]})
+        t_all = np.array([e["t_ns"] for e in eps], np.int64)
+        pred = {p: np.full(t_all.size, np.nan) for p in prns}
+        two = {p: np.full(t_all.size, np.nan) for p in prns}
+        for k, e in enumerate(eps):
+            for p, v, w in zip(e["prn"], e["pred"], e["two_sat_pred"], strict=True):
+                pred[int(p)][k] = v
+                two[int(p)][k] = w
+        for p in prns:
+            m = np.isfinite(pred[p])
+            if m.any():
+                sink.scalars(f"/aiding/prn{p:02d}/user_doppler_pred_hz", t_all[m], pred[p][m])
+            m2 = np.isfinite(two[p])
+            if m2.any():
+                sink.scalars(f"/aiding/prn{p:02d}/two_sat_pred_hz", t_all[m2], two[p][m2])
+        span = np.array([e["span"] for e in eps])
+        sink.scalars("/aiding/motion_span_hz", t_all, span)
+        avail = np.array([np.isfinite(e["pred"]).all() for e in eps], float)
+        sink.scalars("/aiding/available", t_all, avail)
+        sink.metric("/metrics/aiding/availability", float(avail.mean()))
+        multi = np.array([e["prn"].size >= 2 for e in eps])
+        sol_ok = np.array([e["two_sat"] is not None and e["two_sat"].ok for e in eps])
+        if multi.any():
+            sink.metric("/metrics/aiding/two_sat_availability", float(sol_ok[multi].mean()))
+            sink.scalars("/aiding/two_sat/available", t_all[multi], sol_ok[multi].astype(float))
+        if sol_ok.any():
+            sink.scalars("/aiding/two_sat/speed_mps", t_all[sol_ok],
+                         np.array([e["two_sat"].speed_mps for e, o in zip(eps, sol_ok,
+                                                                          strict=True) if o]))
+            sink.scalars("/aiding/two_sat/lo_hz", t_all[sol_ok],
+                         np.array([e["two_sat"].lo_hz for e, o in zip(eps, sol_ok,
+                                                                      strict=True) if o]))
+        tp_s = s.coherent_ms / 1000.0
+        sink.metric("/metrics/aiding/bins_unaided",
+                    int(ud.doppler_bins_count(ud.USER_SPAN_VEHICLE_HZ, tp_s)))
+        sink.metric("/metrics/aiding/bins_motion",
+                    int(ud.doppler_bins_count(float(np.median(span)), tp_s)))
+        if block.has("/truth/state") and block.messages.get("/truth/gnss"):
+            self.score(block, sink, eps, t_all, prns, pred, two, tp_s)
+
+    def score(self, block, sink, eps, t_all, prns, pred, two, tp_s) -> None:
+        """Errors against the truth (the only place that reads ``/truth/*``)."""
+        truth = block.columns["/truth/state"]
+        tt = np.asarray(truth["stamp_ns"], np.int64)
+        vel = np.asarray(truth["vel_ned_mps"], float)
+        vmean = np.stack([_window_mean(tt, vel[:, a], t_all, 0.5) for a in range(3)], -1)
+        lat = np.interp(t_all, tt, truth["lat_deg"])
+        lon = np.interp(t_all, tt, truth["lon_deg"])
+        hgt = np.interp(t_all, tt, truth["height_m"])
+        tg = {int(g.stamp_ns): g for g in block.messages["/truth/gnss"]}
+        ref = {p: np.full(t_all.size, np.nan) for p in prns}
+        inst = {p: np.full(t_all.size, np.nan) for p in prns}
+        lo_true = np.full(t_all.size, np.nan)
+        speed_true = np.linalg.norm(vmean[:, :2], axis=1)
+        ephs = [e.ephemeris for e in block.messages["/gnss/ephemeris"]]
+        raw = {int(r.stamp_ns): r for r in block.messages["/gnss/raw"]}
+        for k, e in enumerate(eps):
+            r = raw[e["t_ns"]]
+            pos = geodetic_to_ecef(math.radians(lat[k]), math.radians(lon[k]), hgt[k])
+            orbits = [select_ephemeris(ephs, int(p), int(r.week), float(r.rcv_tow_s),
+                                       self.settings.max_ephemeris_age_s) for p in e["prn"]]
+            _, el, az = predict_doppler(orbits, int(r.week), float(r.rcv_tow_s), pos)
+            u = ud.los_ned(np.asarray(el).reshape(-1), np.asarray(az).reshape(-1))
+            f_ref = ud.HZ_PER_MPS * (u @ vmean[k])
+            g = tg.get(e["t_ns"])
+            for n, p in enumerate(e["prn"]):
+                ref[int(p)][k] = f_ref[n]
+                if g is not None:
+                    m = np.flatnonzero(np.asarray(g.prn, int) == p)
+                    if m.size:
+                        inst[int(p)][k] = g.doppler_user_hz[m[0]]
+                        lo_true[k] = g.doppler_rx_clock_hz[m[0]]
+        all_err, all_inst, all_two = [], [], []
+        for p in prns:
+            err = pred[p] - ref[p]
+            err_i = pred[p] - inst[p]
+            err2 = two[p] - ref[p]
+            m = np.isfinite(err)
+            if m.any():
+                sink.scalars(f"/aiding/prn{p:02d}/user_doppler_err_hz", t_all[m], err[m])
+                sink.scalars(f"/aiding/prn{p:02d}/user_doppler_true_hz", t_all[m], ref[p][m])
+                sink.metric(f"/metrics/aiding/prn{p:02d}/user_doppler_err_p95_hz", _p95(err))
+                sink.metric(f"/metrics/aiding/prn{p:02d}/user_doppler_err_inst_p95_hz",
+                            _p95(err_i))
+            m2 = np.isfinite(err2)
+            if m2.any():
+                sink.scalars(f"/aiding/prn{p:02d}/two_sat_err_hz", t_all[m2], err2[m2])
+                sink.metric(f"/metrics/aiding/prn{p:02d}/two_sat_err_p95_hz", _p95(err2))
+            all_err.append(err)
+            all_inst.append(err_i)
+            all_two.append(err2)
+        err = np.concatenate(all_err)
+        p95 = _p95(err)
+        sink.metric("/metrics/aiding/user_doppler_err_p95_hz", p95)
+        sink.metric("/metrics/aiding/user_doppler_err_max_hz",
+                    float(np.nanmax(np.abs(err))) if np.isfinite(err).any() else math.nan)
+        sink.metric("/metrics/aiding/user_doppler_err_inst_p95_hz", _p95(np.concatenate(all_inst)))
+        if np.isfinite(p95):
+            sink.metric("/metrics/aiding/bins_aided", int(ud.doppler_bins_count(p95, tp_s)))
+        sink.metric("/metrics/aiding/two_sat_err_p95_hz", _p95(np.concatenate(all_two)))
+        ok = [k for k, e in enumerate(eps) if e["two_sat"] is not None and e["two_sat"].ok]
+        if ok:
+            sink.metric("/metrics/aiding/two_sat_speed_err_p95_mps",
+                        _p95([eps[k]["two_sat"].speed_mps - speed_true[k] for k in ok]))
+            sink.metric("/metrics/aiding/two_sat_lo_err_p95_hz",
+                        _p95([eps[k]["two_sat"].lo_hz - lo_true[k] for k in ok]))
+
+    def finish(self, sink) -> None:
+        pass
