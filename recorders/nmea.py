@@ -26,6 +26,7 @@ from __future__ import annotations
 import datetime as dt
 import math
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import pynmea2
 
@@ -535,16 +536,19 @@ class NmeaResult:
     sentences: list[NmeaSentence] = field(default_factory=list)
     stats: NmeaStats = field(default_factory=NmeaStats)
 
+    LISTS: ClassVar[dict[type, str]] = {NavSatFix: "fixes", GpsVelocity: "velocities",
+                                        GpsQuality: "qualities", NmeaSentence: "sentences"}
+
     def add(self, msgs: list) -> None:
-        for m in msgs:
-            if isinstance(m, NavSatFix):
-                self.fixes.append(m)
-            elif isinstance(m, GpsVelocity):
-                self.velocities.append(m)
-            elif isinstance(m, GpsQuality):
-                self.qualities.append(m)
-            elif isinstance(m, NmeaSentence):
-                self.sentences.append(m)
+        add_sorted(self, msgs)
+
+
+def add_sorted(result, msgs: list) -> None:
+    """Append each message to the list of ``result`` named for its type in ``result.LISTS``."""
+    for msg in msgs:
+        name = result.LISTS.get(type(msg))
+        if name is not None:
+            getattr(result, name).append(msg)
 
 
 def decode_nmea_bytes(data: bytes, date: dt.date | None = None, **kwargs) -> NmeaResult:

@@ -18,6 +18,7 @@ import math
 import re
 import struct
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 from pyubx2 import UBXReader
@@ -649,20 +650,12 @@ class UbxResult:
     rtcm3: list = field(default_factory=list)
     stats: StreamStats = field(default_factory=StreamStats)
 
+    LISTS: ClassVar[dict[type, str]] = {
+        NavSatFix: "fixes", GpsVelocity: "velocities", GpsQuality: "qualities", GnssRaw: "raw",
+        Ephemeris: "ephemerides", nmea.NmeaSentence: "sentences"}
+
     def add(self, msgs: list) -> None:
-        for m in msgs:
-            if isinstance(m, NavSatFix):
-                self.fixes.append(m)
-            elif isinstance(m, GpsVelocity):
-                self.velocities.append(m)
-            elif isinstance(m, GpsQuality):
-                self.qualities.append(m)
-            elif isinstance(m, GnssRaw):
-                self.raw.append(m)
-            elif isinstance(m, Ephemeris):
-                self.ephemerides.append(m)
-            elif isinstance(m, nmea.NmeaSentence):
-                self.sentences.append(m)
+        nmea.add_sorted(self, msgs)
 
 
 def decode_ubx_bytes(data: bytes, nmea_fixes: bool = False) -> UbxResult:
