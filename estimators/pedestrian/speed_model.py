@@ -62,6 +62,10 @@ class LinearSpeedModel:
                    str(d.get("method", METHOD_GLOBAL)))
 
 
+RCOND = 1e-2
+"""Singular values below this fraction of the largest are ignored by the method-1 fit."""
+
+
 def fit_linear_speed_model(mean_mps2, freq_hz, std_mps2, ref_speed_mps,
                            method: str = METHOD_GLOBAL) -> LinearSpeedModel:
     """Least-squares fit of eq. 3.40 by method 1 (``"global"``) or 2 (``"per_feature"``)."""
@@ -72,7 +76,13 @@ def fit_linear_speed_model(mean_mps2, freq_hz, std_mps2, ref_speed_mps,
     if v.size < 3:
         raise ValueError("need at least 3 finite samples to fit the speed model")
     if method == METHOD_GLOBAL:
-        coef, *_ = np.linalg.lstsq(x, v, rcond=None)
+        # truncated SVD on unit-RMS columns: directions the calibration data do not excite
+        # (one pace only: FREQ and STD nearly constant, MEAN ≈ g always) are left at zero
+        # instead of taking arbitrary huge opposite weights (a scale fit in the limit)
+        scale = np.sqrt(np.mean(x * x, axis=0))
+        scale[scale == 0] = 1.0
+        coef, *_ = np.linalg.lstsq(x / scale, v, rcond=RCOND)
+        coef = coef / scale
     elif method == METHOD_PER_FEATURE:
         k = (x * v[:, None]).sum(axis=0) / np.maximum((x * x).sum(axis=0), 1e-300)
         coef = k / 3.0
