@@ -51,9 +51,10 @@ Q0, BG0, W0, BA0, A0 = 0, 4, 7, 10, 13
 
 
 @numba.njit(cache=True)
-def _scalar_update(x, P, idx, hv, nnz, innov, r, ph):
-    """Sequential scalar EKF update with a sparse measurement row (indices ``idx[:nnz]``)."""
-    n = x.shape[0]
+def _innovation_variance(P, idx, hv, nnz, r, ph):
+    """``ph = P·hᵀ`` for a sparse row ``h`` (indices ``idx[:nnz]``, values ``hv``) and the
+    innovation variance ``s = h·P·hᵀ + r``."""
+    n = P.shape[0]
     for i in range(n):
         acc = 0.0
         for m in range(nnz):
@@ -62,6 +63,14 @@ def _scalar_update(x, P, idx, hv, nnz, innov, r, ph):
     s = r
     for m in range(nnz):
         s += hv[m] * ph[idx[m]]
+    return s
+
+
+@numba.njit(cache=True)
+def _scalar_update(x, P, idx, hv, nnz, innov, r, ph):
+    """Sequential scalar EKF update with a sparse measurement row (indices ``idx[:nnz]``)."""
+    n = x.shape[0]
+    s = _innovation_variance(P, idx, hv, nnz, r, ph)
     if s <= 0.0:
         return 0.0
     inv_s = 1.0 / s
@@ -83,14 +92,7 @@ def _scalar_update_tilt_only(x, P, idx, hv, nnz, innov, r, ph):
     the Joseph form (valid for a sub-optimal gain):
     ``P ← P − k·phᵀ − ph·kᵀ + s·k·kᵀ``."""
     n = x.shape[0]
-    for i in range(n):
-        acc = 0.0
-        for m in range(nnz):
-            acc += P[i, idx[m]] * hv[m]
-        ph[i] = acc
-    s = r
-    for m in range(nnz):
-        s += hv[m] * ph[idx[m]]
+    s = _innovation_variance(P, idx, hv, nnz, r, ph)
     if s <= 0.0:
         return 0.0
     k = np.empty(n)
