@@ -16,6 +16,7 @@ import time
 import numpy as np
 
 from estimators.acquisition import detection
+from estimators.acquisition.montecarlo import detection_trials
 from estimators.acquisition.search import (
     AcquisitionConfig,
     ParallelCodeSearch,
@@ -35,42 +36,14 @@ CASES = [
 
 
 def run_case(cn0, tp, m, halfwidth, fs, trials, seed):
-    rng = np.random.default_rng(seed)
-    step = 1 / (2 * tp * 1e-3)
-    per_ms = int(round(fs * 1e-3))
-    cfg = AcquisitionConfig(coherent_ms=tp, noncoherent=m, pfa=1e-3, refine=False,
-                            window=SearchWindow(0.0, halfwidth, step), xcorr_protection=False)
-    eng = ParallelCodeSearch(fs, tp, prns=[5])
-    cell = ok = 0
-    chip_errs, dop_errs = [], []
-    t_search = 0.0
-    n_cells = 0
-    for _ in range(trials):
-        k = int(rng.integers(0, per_ms))
-        fd = float(step * rng.integers(-int(halfwidth // step), int(halfwidth // step) + 1))
-        sat = SatelliteSignal(prn=5, cn0_dbhz=cn0, code_phase_samples=k, doppler_hz=fd,
-                              carrier_phase_rad=rng.uniform(0, 6.3), data=False,
-                              code_doppler=False)
-        x = synthesize_if([sat], fs, tp * m * per_ms, rng)
-        t0 = time.perf_counter()
-        r = acquire(x, fs, [5], config=cfg, engine=eng)[0]
-        t_search += time.perf_counter() - t0
-        n_cells = r.n_cells
-        d = int(np.argmin(np.abs(r.doppler_bins_hz - fd)))
-        cell += r.grid[d, k] > r.threshold
-        lag = ((r.code_phase_samples - k + per_ms // 2) % per_ms) - per_ms // 2
-        chip = abs(lag) * 1.023e6 / fs
-        good = r.detected and chip <= 0.5 and abs(r.doppler_hz - fd) <= step / 2
-        ok += good
-        if r.detected:
-            chip_errs.append(chip)
-            dop_errs.append(abs(r.doppler_hz - fd))
-    eng.close()
-    theory = float(detection.detection_probability(cn0, tp * 1e-3, m, 1e-3, n_cells))
-    return {"theory": theory, "cell": cell / trials, "acq": ok / trials, "cells": n_cells,
-            "chip_p95": float(np.percentile(chip_errs, 95)) if chip_errs else float("nan"),
-            "dop_max": float(np.max(dop_errs)) if dop_errs else float("nan"),
-            "step": step, "search_ms": t_search / trials * 1e3}
+    r = detection_trials(cn0, tp, m, halfwidth, fs, trials, np.random.default_rng(seed))
+    theory = float(detection.detection_probability(cn0, tp * 1e-3, m, 1e-3, r.n_cells))
+    return {"theory": theory, "cell": r.cell_pd, "acq": r.success_rate, "cells": r.n_cells,
+            "chip_p95": float(np.percentile(r.chip_errors, 95)) if r.chip_errors.size
+            else float("nan"),
+            "dop_max": float(np.max(r.doppler_errors_hz)) if r.doppler_errors_hz.size
+            else float("nan"),
+            "step": 1 / (2 * tp * 1e-3), "search_ms": r.search_s * 1e3}
 
 
 def false_alarms(trials, design=0.1, seed=99):

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from estimators.acquisition import detection, montecarlo
+from estimators.acquisition.montecarlo import detection_trials
 from estimators.acquisition.search import (
     AcquisitionConfig,
     ParallelCodeSearch,
@@ -64,36 +65,10 @@ def test_fft_grid_equals_serial_search():
 
 
 def _trials(cn0, tp, m, n_trials, seed, halfwidth, fs=FS):
-    """Run seeded trials; return (cell Pd, acquisition success rate, n_cells).
-
-    Each trial: one PRN at a random whole-sample code phase and a random Doppler bin centre
-    (no straddle loss, so the theory's λ = 2·M·(C/N0)·Tp applies), random carrier phase, in
-    unit complex noise; success = detected, code phase within ±0.5 chip, Doppler within half a
-    bin."""
-    rng = np.random.default_rng(seed)
-    step = 1 / (2 * tp * 1e-3)
-    per_ms = int(round(fs * 1e-3))
-    cfg = AcquisitionConfig(coherent_ms=tp, noncoherent=m, pfa=1e-3, refine=False,
-                            window=SearchWindow(0.0, halfwidth, step), xcorr_protection=False)
-    eng = ParallelCodeSearch(fs, tp, prns=[5])
-    cell_hits = ok = 0
-    n_cells = None
-    for _ in range(n_trials):
-        k = int(rng.integers(0, per_ms))
-        fd = float(step * rng.integers(-int(halfwidth // step), int(halfwidth // step) + 1))
-        sat = SatelliteSignal(prn=5, cn0_dbhz=cn0, code_phase_samples=k, doppler_hz=fd,
-                              carrier_phase_rad=rng.uniform(0, 6.3), data=False,
-                              code_doppler=False)
-        x = synthesize_if([sat], fs, tp * m * per_ms, rng)
-        r = acquire(x, fs, [5], config=cfg, engine=eng)[0]
-        n_cells = r.n_cells
-        d = int(np.argmin(np.abs(r.doppler_bins_hz - fd)))
-        cell_hits += r.grid[d, k] > r.threshold
-        lag_err = ((r.code_phase_samples - k + per_ms // 2) % per_ms) - per_ms // 2
-        chip_err = abs(lag_err) * 1.023e6 / fs
-        ok += r.detected and chip_err <= 0.5 and abs(r.doppler_hz - fd) <= step / 2
-    eng.close()
-    return cell_hits / n_trials, ok / n_trials, n_cells
+    """(cell Pd, acquisition success rate, n_cells) of seeded trials
+    (:func:`estimators.acquisition.montecarlo.detection_trials`)."""
+    r = detection_trials(cn0, tp, m, halfwidth, fs, n_trials, np.random.default_rng(seed))
+    return r.cell_pd, r.success_rate, r.n_cells
 
 
 @pytest.mark.parametrize("cn0,tp,m,halfwidth,fs,trials", [

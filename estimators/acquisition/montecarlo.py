@@ -24,6 +24,7 @@ Two implementations:
 from __future__ import annotations
 
 import math
+import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -32,6 +33,13 @@ import numpy as np
 from scipy import stats
 
 from estimators.acquisition.detection import cell_pfa
+from estimators.acquisition.search import (
+    AcquisitionConfig,
+    ParallelCodeSearch,
+    SearchWindow,
+    acquire,
+)
+from estimators.gnss.if_signal import SatelliteSignal, synthesize_if
 
 
 def _cell_probability(pfa: float, n_cells: int, pfa_scope: str) -> float:
@@ -235,3 +243,62 @@ def overall_acquisition_time_s(
     dwells = np.asarray(durations_s, dtype=float) / tp_s
     per = max(tp_s, processing_s_per_dwell) if pipelined else tp_s + processing_s_per_dwell
     return dwells * per
+
+
+@dataclass
+class TrialStats:
+    """Outcome of :func:`detection_trials`: ``cell_pd`` fraction of trials whose true cell is
+    above the threshold, ``success_rate`` detected with code phase within ±0.5 chip and Doppler
+    within half a bin, ``n_cells`` of the grid, per-detection code error (chips) and Doppler
+    error (Hz), and the mean search time (s, wall)."""
+
+    cell_pd: float
+    success_rate: float
+    n_cells: int
+    chip_errors: np.ndarray
+    doppler_errors_hz: np.ndarray
+    search_s: float
+
+
+def detection_trials(cn0_dbhz: float, tp_ms: int, noncoherent: int, halfwidth_hz: float,
+                     sample_rate_hz: float, trials: int, rng: np.random.Generator,
+                     prn: int = 5) -> TrialStats:
+    """Seeded end-to-end acquisition trials on synthetic IF, to measure Pd against theory.
+
+    Each trial: one PRN at a random whole-sample code phase and a random Doppler bin centre (no
+    straddle loss, so the theory's λ = 2·M·(C/N0)·Tp applies), random carrier phase, no data,
+    in unit complex noise; searched over centre 0 ± ``halfwidth_hz`` at 1/(2·Tp) steps with
+    Pfa 1e-3 of the grid."""
+    fs = sample_rate_hz
+    step = 1 / (2 * tp_ms * 1e-3)
+    per_ms = int(round(fs * 1e-3))
+    cfg = AcquisitionConfig(coherent_ms=tp_ms, noncoherent=noncoherent, pfa=1e-3, refine=False,
+                            window=SearchWindow(0.0, halfwidth_hz, step), xcorr_protection=False)
+    eng = ParallelCodeSearch(fs, tp_ms, prns=[prn])
+    cell_hits = ok = n_cells = 0
+    chip_errs, dop_errs, t_search = [], [], 0.0
+    n_bins = int(halfwidth_hz // step)
+    try:
+        for _ in range(trials):
+            k = int(rng.integers(0, per_ms))
+            fd = float(step * rng.integers(-n_bins, n_bins + 1))
+            sat = SatelliteSignal(prn=prn, cn0_dbhz=cn0_dbhz, code_phase_samples=k,
+                                  doppler_hz=fd, carrier_phase_rad=rng.uniform(0, 6.3),
+                                  data=False, code_doppler=False)
+            x = synthesize_if([sat], fs, tp_ms * noncoherent * per_ms, rng)
+            t0 = time.perf_counter()
+            r = acquire(x, fs, [prn], config=cfg, engine=eng)[0]
+            t_search += time.perf_counter() - t0
+            n_cells = r.n_cells
+            d = int(np.argmin(np.abs(r.doppler_bins_hz - fd)))
+            cell_hits += r.grid[d, k] > r.threshold
+            lag = ((r.code_phase_samples - k + per_ms // 2) % per_ms) - per_ms // 2
+            chip = abs(lag) * 1.023e6 / fs
+            ok += r.detected and chip <= 0.5 and abs(r.doppler_hz - fd) <= step / 2
+            if r.detected:
+                chip_errs.append(chip)
+                dop_errs.append(abs(r.doppler_hz - fd))
+    finally:
+        eng.close()
+    return TrialStats(cell_hits / trials, ok / trials, n_cells, np.array(chip_errs),
+                      np.array(dop_errs), t_search / trials)
