@@ -146,6 +146,16 @@ class RerunSink:
         self.rec.reset_time()
         self.entities.add(entity)
 
+    def transforms(self, entity: str, t_ns, translation_m, quat_xyzw) -> None:
+        """A moving frame: one Transform3D per time (translation in the parent's metres,
+        rotation child-to-parent as an x, y, z, w quaternion)."""
+        if len(t_ns) == 0:
+            return
+        self.rec.send_columns(entity, indexes=_time(t_ns), columns=rr.Transform3D.columns(
+            translation=np.asarray(translation_m, np.float32),
+            quaternion=np.asarray(quat_xyzw, np.float32)))
+        self.entities.add(entity)
+
     def static(self, entity: str, archetype) -> None:
         self.rec.log(entity, archetype, static=True)
         self.entities.add(entity)

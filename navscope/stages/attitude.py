@@ -608,12 +608,7 @@ class AttitudeStage:
         sink.static("/world/device/axes", rr.Arrows3D(
             vectors=[[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]],
             colors=[[230, 60, 60], [60, 200, 60], [60, 90, 230]]))
-        sink.rec.send_columns(
-            "/world/device",
-            indexes=[rr.TimeColumn("time", timestamp=t_ns.astype("datetime64[ns]"))],
-            columns=rr.Transform3D.columns(translation=translation.astype(np.float32),
-                                           quaternion=xyzw.astype(np.float32)))
-        sink.entities.add("/world/device")
+        sink.transforms("/world/device", t_ns, translation, xyzw)
 
     def finish(self, sink) -> None:
         pass
