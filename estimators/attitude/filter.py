@@ -795,7 +795,7 @@ def _filter_step(x, P, h, Ph, aux, det, mbuf, work, prm, mag_off, mag_w, t, gyro
     out[OUT_MAG_INNOV] = z
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _filter_batch(x, P, h, Ph, aux, det, mbuf, work, prm, mag_off, mag_w, t, gyro, accel, mag,
                   out, start):
     for k in range(start, t.shape[0]):

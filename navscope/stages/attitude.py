@@ -35,6 +35,7 @@ above it); internals and the 3-D frame at ``internals_rate_hz`` (flags: any-set 
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -419,7 +420,19 @@ def estimate(block: Block, s: AttitudeSettings) -> AttitudeEstimate:
         kwargs.update(reference_field_T=total_syn, reference_dip_deg=dip_syn,
                       declination_deg=0.0)
     settings = make(**kwargs)
-    res = af.run_attitude_filter(t_s, gyro, accel, mag_in, settings)
+    with ThreadPoolExecutor(1) as pool:  # the compiled filter releases the GIL: 2 cores
+        sg_future = None
+        if s.single_gyro and has_mag:
+            g1 = gyro.copy()
+            g1[:, :2] = 0.0
+            sg_future = pool.submit(af.run_attitude_filter, t_s, g1, accel, mag_in,
+                                    make(**{**kwargs, "single_gyro": True}))
+        peers = {}
+        if s.peers and has_mag:
+            peers = {"fusion": run_fusion(t_s, gyro, accel, mag_cal, gravity),
+                     "vqf": run_vqf(t_s, gyro, accel, mag_cal)}
+        res = af.run_attitude_filter(t_s, gyro, accel, mag_in, settings)
+        sg = sg_future.result() if sg_future is not None else None
     th = s.easr_threshold_deg
     heading, quats = {}, {}
     quats["filter"] = res.quat_wxyz
@@ -435,19 +448,12 @@ def estimate(block: Block, s: AttitudeSettings) -> AttitudeEstimate:
         m_ned = fr.quat_rotate(res.ikf_quat_wxyz, mag_cal)
         azimuth = np.arctan2(m_ned[:, 1], m_ned[:, 0])
         quats["mag"] = _yaw_rotate(res.ikf_quat_wxyz, math.radians(ref.declination_deg) - azimuth)
-    sg = None
-    if s.single_gyro and has_mag:
-        sg_settings = make(**{**kwargs, "single_gyro": True})
-        g1 = gyro.copy()
-        g1[:, :2] = 0.0
-        sg = af.run_attitude_filter(t_s, g1, accel, mag_in, sg_settings)
+    if sg is not None:
         quats["single_gyro"] = sg.quat_wxyz
-    if s.peers and has_mag:
-        decl = math.radians(ref.declination_deg)
-        for name, q_peer in (("fusion", run_fusion(t_s, gyro, accel, mag_cal, gravity)),
-                             ("vqf", run_vqf(t_s, gyro, accel, mag_cal))):
-            if q_peer is not None:
-                quats[name] = _yaw_rotate(q_peer, decl)  # magnetic → true north
+    decl = math.radians(ref.declination_deg)
+    for name, q_peer in peers.items():
+        if q_peer is not None:
+            quats[name] = _yaw_rotate(q_peer, decl)  # magnetic → true north
     for name, q in quats.items():
         h = np.full(len(t_s), np.nan)
         ok = np.isfinite(q).all(axis=1)
