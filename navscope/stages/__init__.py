@@ -13,6 +13,8 @@ from navscope.stages.receiver import ReceiverStage
 from navscope.stages.spp import SppStage
 from navscope.stages.vehicle import VehicleStage
 
-ALL = [SensorsStage, GpsStage, TruthStage, AttitudeStage, AttitudeMetricsStage, BaroStage,
-       SppStage, ReceiverStage, PnsStage, PnsMetricsStage, AidingStage, HybridStage, VehicleStage,
-       AcquisitionStage]
+# SPP runs before the attitude filter: its first position gives the magnetic reference (WMM)
+# when the receiver reports no fix of its own (a cold start or an early outage)
+ALL = [SensorsStage, GpsStage, TruthStage, BaroStage, SppStage, AttitudeStage,
+       AttitudeMetricsStage, ReceiverStage, PnsStage, PnsMetricsStage, AidingStage, HybridStage,
+       VehicleStage, AcquisitionStage]

@@ -82,6 +82,9 @@ class AttitudeSettings:
         "doc": "shortest calibration window (s from the start)"})
     soft_iron: bool = field(default=True, metadata={
         "doc": "also fit the soft iron (regularised towards identity)"})
+    soft_iron_max_deviation: float = field(default=0.3, metadata={
+        "doc": "a soft-iron fit whose correction has a singular value outside [1/(1+d), 1+d] "
+               "is implausible (a turn that leaves it unobservable): hard iron only"})
     reference_mismatch_fraction: float = field(default=0.1, metadata={
         "doc": "pedestrian: learn magnitude/dip from the data when the calibrated field differs "
                "from the WMM by more than this fraction"})
@@ -217,7 +220,13 @@ def wmm_reference(lat_deg: float, lon_deg: float, height_m: float, t_ns: int) ->
 
 
 def site_reference(block: Block, s: AttitudeSettings, t0_ns: int) -> Reference:
+    """The geomagnetic reference (WMM) at the first receiver fix, else at the first position
+    navscope solved from raw measurements (``spp``), else at the configured site."""
     pos = first_fix(block)
+    spp = block.products.get("spp")
+    if pos is None and spp is not None and np.any(spp.valid):
+        i = int(np.flatnonzero(spp.valid)[0])
+        pos = (float(spp.lat_deg[i]), float(spp.lon_deg[i]), float(spp.height_m[i]))
     if pos is None and np.isfinite(s.latitude_deg) and np.isfinite(s.longitude_deg):
         pos = (s.latitude_deg, s.longitude_deg, s.height_m if np.isfinite(s.height_m) else 0.0)
     if pos is None:
@@ -275,9 +284,16 @@ def calibrate_mag(t_s, gyro, accel, mag, ref: Reference, s: AttitudeSettings) ->
     total = ref.total_T if np.isfinite(ref.total_T) else float(np.median(
         np.linalg.norm(mag[:k_end][ok] - mag[:k_end][ok].mean(axis=0), axis=1)))
     dip = ref.dip_deg if np.isfinite(ref.dip_deg) else 60.0
+    fallback = ""
     try:
         cal = fit_hard_iron_with_attitude(mag[:k_end][ok], q[:k_end][ok], total, dip,
                                           soft_iron=s.soft_iron)
+        sv = np.linalg.svd(cal.soft_iron_correction, compute_uv=False)
+        lim = 1.0 + s.soft_iron_max_deviation
+        if s.soft_iron and (sv.max() > lim or sv.min() < 1.0 / lim):
+            fallback = (f"; soft-iron fit implausible (singular values {sv.min():.2f}–"
+                        f"{sv.max():.2f}): hard iron only")
+            cal = fit_hard_iron_with_attitude(mag[:k_end][ok], q[:k_end][ok], total, dip)
     except (np.linalg.LinAlgError, ValueError) as exc:
         return MagCalibration(note=f"calibration failed: {exc}")
     out = MagCalibration(np.asarray(cal.hard_iron_frd_T), np.asarray(cal.soft_iron_correction),
@@ -286,7 +302,8 @@ def calibrate_mag(t_s, gyro, accel, mag, ref: Reference, s: AttitudeSettings) ->
     out.residual_rms_T = float(np.std(norm))
     out.calibrated = True
     out.note = (f"magnetometer calibrated on the first {t_s[k_end - 1] - t_s[0]:.0f} s "
-                f"(calibrated field norm spread {100 * np.std(norm) / np.median(norm):.1f} %)")
+                f"(calibrated field norm spread {100 * np.std(norm) / np.median(norm):.1f} %)"
+                + fallback)
     return out
 
 
