@@ -76,6 +76,9 @@ class AttitudeSettings:
         "doc": "hard/soft-iron calibration from the calibration turn at the start"})
     calibration_turn_deg: float = field(default=340.0, metadata={
         "doc": "heading change the calibration window must cover"})
+    vehicle_calibration_turn_deg: float = field(default=85.0, metadata={
+        "doc": "vehicle: heading change the calibration window must cover (a street corner; hard "
+               "iron only below calibration_turn_deg, where the soft iron is unobservable)"})
     calibration_max_s: float = field(default=300.0, metadata={
         "doc": "longest calibration window searched from the start (s)"})
     calibration_min_s: float = field(default=20.0, metadata={
@@ -263,8 +266,11 @@ def _rough_attitude(t_s, gyro, accel, end):
     return integrate_gyro(t_s[:end], gyro[:end], q0, bias), sb
 
 
-def calibrate_mag(t_s, gyro, accel, mag, ref: Reference, s: AttitudeSettings) -> MagCalibration:
-    """Attitude-aided hard/soft-iron fit on the calibration turn at the start (module doc)."""
+def calibrate_mag(t_s, gyro, accel, mag, ref: Reference, s: AttitudeSettings,
+                  mode: str = "pedestrian") -> MagCalibration:
+    """Attitude-aided hard/soft-iron fit on the calibration turn at the start (module doc); a
+    vehicle needs only ``vehicle_calibration_turn_deg`` (two headings observe the hard iron when
+    the field's dip and magnitude are known, eq. 4.7 generalised) and then fits hard iron only."""
     if not s.calibrate_mag:
         return MagCalibration(note="calibration off")
     if not np.isfinite(mag).all(axis=1).any():
@@ -274,12 +280,14 @@ def calibrate_mag(t_s, gyro, accel, mag, ref: Reference, s: AttitudeSettings) ->
     q, _ = _rough_attitude(t_s, gyro, accel, end)
     yaw = np.unwrap(np.radians(fr.device_heading_deg(q, s.easr_threshold_deg)))
     span = np.maximum.accumulate(yaw) - np.minimum.accumulate(yaw)
-    covered = np.flatnonzero(np.degrees(span) >= s.calibration_turn_deg)
+    turn_deg = s.vehicle_calibration_turn_deg if mode == "vehicle" else s.calibration_turn_deg
+    covered = np.flatnonzero(np.degrees(span) >= turn_deg)
     if not covered.size:
-        return MagCalibration(note=f"no {s.calibration_turn_deg:.0f}° turn within "
+        return MagCalibration(note=f"no {turn_deg:.0f}° turn within "
                                    f"{s.calibration_max_s:.0f} s: magnetometer not calibrated")
     k_end = max(int(covered[0]) + 1, int(np.searchsorted(t_s, t_s[0] + s.calibration_min_s)))
     k_end = min(k_end, end)
+    soft = s.soft_iron and np.degrees(span[k_end - 1]) >= s.calibration_turn_deg
     ok = np.isfinite(mag[:k_end]).all(axis=1)
     total = ref.total_T if np.isfinite(ref.total_T) else float(np.median(
         np.linalg.norm(mag[:k_end][ok] - mag[:k_end][ok].mean(axis=0), axis=1)))
@@ -287,10 +295,10 @@ def calibrate_mag(t_s, gyro, accel, mag, ref: Reference, s: AttitudeSettings) ->
     fallback = ""
     try:
         cal = fit_hard_iron_with_attitude(mag[:k_end][ok], q[:k_end][ok], total, dip,
-                                          soft_iron=s.soft_iron)
+                                          soft_iron=soft)
         sv = np.linalg.svd(cal.soft_iron_correction, compute_uv=False)
         lim = 1.0 + s.soft_iron_max_deviation
-        if s.soft_iron and (sv.max() > lim or sv.min() < 1.0 / lim):
+        if soft and (sv.max() > lim or sv.min() < 1.0 / lim):
             fallback = (f"; soft-iron fit implausible (singular values {sv.min():.2f}–"
                         f"{sv.max():.2f}): hard iron only")
             cal = fit_hard_iron_with_attitude(mag[:k_end][ok], q[:k_end][ok], total, dip)
@@ -303,7 +311,8 @@ def calibrate_mag(t_s, gyro, accel, mag, ref: Reference, s: AttitudeSettings) ->
     out.calibrated = True
     out.note = (f"magnetometer calibrated on the first {t_s[k_end - 1] - t_s[0]:.0f} s "
                 f"(calibrated field norm spread {100 * np.std(norm) / np.median(norm):.1f} %)"
-                + fallback)
+                + ("" if soft or not s.soft_iron else "; hard iron only (turn < "
+                   f"{s.calibration_turn_deg:.0f}°)") + fallback)
     return out
 
 
@@ -409,7 +418,7 @@ def estimate(block: Block, s: AttitudeSettings) -> AttitudeEstimate:
     ref = site_reference(block, s, int(t_ns[0]))
     notes = []
     has_mag = bool(np.isfinite(mag).all(axis=1).any())
-    cal = calibrate_mag(t_s, gyro, accel, mag, ref, s) if has_mag else MagCalibration(
+    cal = calibrate_mag(t_s, gyro, accel, mag, ref, s, mode) if has_mag else MagCalibration(
         note="no magnetometer")
     notes.append(cal.note)
     mag_cal = cal.apply(mag)

@@ -1,4 +1,6 @@
-"""Hand-held walk without receiver fixes (the AGPS-like stream's first fix comes at 31 s, GPS is
+"""Magnetometer calibration in the cases the start-of-walk turn does not cover.
+
+Hand-held walk without receiver fixes (the AGPS-like stream's first fix comes at 31 s, GPS is
 dropped at 30 s): the magnetic reference must come from navscope's own SPP position, and a
 soft-iron fit the calibration turn cannot observe must fall back to hard iron only. Before both
 fixes the filter heading drifted by > 100° and the PNS ended 200 m off on this seed."""
@@ -54,3 +56,26 @@ def test_with_the_soft_iron_forced_the_heading_fails(handheld):
     """The same run with the plausibility bound disabled reproduces the failure it guards."""
     _, sink = run(handheld, {"attitude": {"soft_iron_max_deviation": 1e9}})
     assert sink.metrics["/metrics/pns/walking_direction_error_mean_deg"] > 30.0
+
+
+def test_vehicle_calibrates_on_a_street_corner(tmp_path):
+    """urban-drive never turns 340° in its first 5 min: the car's hard iron (25 % of the field)
+    went uncorrected and the heading kept its initial magnetic error (48° RMS on this seed); two
+    headings 90° apart observe the hard iron."""
+    path = tmp_path / "drive.mcap"
+    assert main(["simulate", "urban-drive", "-o", str(path), "--seed", "2"]) == 0
+    block = load(open_recording(path))
+    sink = CaptureSink()
+    Pipeline(STAGES[:6], {}).run([block], sink)
+    est = estimate(block, AttitudeSettings())
+    assert est.mode == "vehicle" and "hard iron only (turn < 340°)" in est.calibration.note
+    assert sink.metrics["/metrics/heading/filter_rmse_deg"] < 8.0
+    _, off = _rmse_without_vehicle_turn(path)
+    assert off > 20.0
+
+
+def _rmse_without_vehicle_turn(path):
+    block = load(open_recording(path))
+    sink = CaptureSink()
+    Pipeline(STAGES[:6], {"attitude": {"vehicle_calibration_turn_deg": 340.0}}).run([block], sink)
+    return sink, sink.metrics["/metrics/heading/filter_rmse_deg"]
