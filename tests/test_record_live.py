@@ -176,7 +176,9 @@ def test_live_rrd_has_the_mcap_values_while_recording_and_equals_a_replay(tmp_pa
         stdout, stderr = proc.communicate(timeout=180)
     assert proc.returncode == 0, stderr
     assert "none dropped" in stdout, stdout
-    assert "estimators on the recording: attitude" in stdout, (stdout, stderr)
+    ran = next(x for x in stdout.splitlines() if "estimators on the recording:" in x)
+    assert {"attitude", "pns", "hybrid"} <= set(ran.split(":", 1)[1].replace(",", " ").split()), (
+        stdout, stderr)
     devices = [x for x in stdout.splitlines() if x.strip().startswith(("mti (", "gps (", "baro ("))]
     assert len(devices) == 3 and all(" 0 dropped bytes" in x for x in devices), devices
 
