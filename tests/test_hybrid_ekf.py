@@ -167,3 +167,46 @@ def test_nis_recovery_after_the_filter_drifted():
 def test_unknown_error_model_is_refused():
     with pytest.raises(ValueError, match="gps_error_model"):
         PedestrianHybridEkf(HybridSettings(gps_error_model="coloured"), np.zeros(2))
+
+
+def _stream(inp, s, epochs, init):
+    """The batch loop of run_hybrid through the streaming API (one propagate per step)."""
+    t = inp.t_s
+    f = np.column_stack([inp.mean_mps2, inp.freq_hz, inp.std_mps2])
+    dt = np.diff(t, append=2 * t[-1] - t[-2])
+    ep_idx = np.searchsorted(t, [e.t_ns / 1e9 for e in epochs])
+    n_step = int(round(s.step_s / np.median(dt)))
+    h_step = int(round(1.0 / s.heading_rate_hz / np.median(dt)))
+    starts = sorted(set(range(0, t.size, n_step)) | set(ep_idx) | set(range(0, t.size, h_step)))
+    ekf = PedestrianHybridEkf(s, init, inp.coefficients)
+    north = np.full(t.size, np.nan)
+    recs, covs = [], []
+    for a, b in zip(starts, [*starts[1:], t.size], strict=True):
+        for j in np.flatnonzero(ep_idx == a):
+            recs.append(ekf.gps_epoch(epochs[j], t[a], f[a], bool(inp.walking[a]),
+                                      inp.psi_primary_rad[a], 0.0))
+        if a % h_step == 0 and inp.field_clean[a]:
+            ekf.heading_update(inp.psi_primary_rad[a], inp.psi_aiding_rad[a])
+        north[a] = ekf.pos[0]
+        covs.append(ekf.P[:2, :2].copy())
+        path, _psi, _v = ekf.propagate(dt[a:b], f[a:b], inp.walking[a:b],
+                                       inp.psi_primary_rad[a:b], inp.interference[a:b])
+        north[a + 1:b] = path[:-1, 0]
+    return north, np.array(covs), recs
+
+
+@pytest.mark.parametrize("model", ["gauss_markov", "white"])
+def test_streaming_steps_equal_the_batch_run(model):
+    """The streaming filter stepped by hand (as a live caller would) and run_hybrid (several
+    steps per compiled call) give the same track, covariances and epoch decisions."""
+    inp, epochs, north, east = _walk(3, duration_s=200.0, outage=(80.0, 120.0), tau_s=30.0)
+    epochs[50].pos_ne_m = epochs[50].pos_ne_m + np.array([40.0, 0.0])  # one NIS rejection
+    s = HybridSettings(gps_error_model=model)
+    res = run_hybrid(inp, s, epochs, 0, (north[0], east[0]))
+    n_s, covs, recs = _stream(inp, s, epochs, (north[0], east[0]))
+    np.testing.assert_allclose(res.north_m, n_s, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(res.cov_ne_m2, covs, rtol=1e-12, atol=1e-12)
+    assert [r.decision.reason for r in res.epochs] == [r.decision.reason for r in recs]
+    assert [r.mode for r in res.epochs] == [r.mode for r in recs]
+    assert not res.epochs[50].decision.accepted
+    assert res.heading_index.size > 50  # the heading aiding ran (clean field before 100 s)

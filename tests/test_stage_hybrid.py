@@ -7,10 +7,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from navscope.checks import Evaluator, RrdData, load_checks
 from navscope.cli import main
+from navscope.stages.hybrid import _path_distance_tail
 
 FAST = ["--set", "spp.enabled=false", "--set", "receiver.enabled=false",
         "--set", "attitude.peers=false", "--set", "attitude.single_gyro=false",
@@ -84,3 +87,22 @@ def test_unknown_error_model_is_one_line_error(mcap, capsys):
     err = capsys.readouterr().err
     assert rc != 0
     assert "gps_error_model" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("spread_m", [2.0, 0.05])
+def test_path_distance_tail_keeps_the_exact_percentile_and_maximum(spread_m):
+    """The pruned nearest-reference distances have the exact p95 and maximum of a full k-d tree
+    query, on a route walked three times (the nearest point is often on another lap); with a
+    small spread the first level is too high and is lowered (a second round of queries)."""
+    rng = np.random.default_rng(4)
+    t_ns = np.arange(30000) * 10_000_000  # 100 Hz, 300 s
+    s = np.arange(30000) * 0.014
+    lap = np.mod(s, 140.0)
+    ref = np.column_stack([20 * np.cos(lap / 20), 20 * np.sin(lap / 20) + 0.5 * (s // 140)])
+    xy = ref + spread_m * rng.standard_normal(ref.shape) * (1 + 3 * (rng.random(30000) < 0.02))[
+        :, None]
+    d = _path_distance_tail(ref, t_ns, xy, t_ns, 95.0)
+    exact = cKDTree(ref).query(xy)[0]
+    assert np.percentile(d, 95) == np.percentile(exact, 95)
+    assert d.max() == exact.max()
+    assert np.all((d == 0) | (d == exact))

@@ -29,11 +29,18 @@ text, e.g. ``"HDOP 3.1 >= 2.5"``). Two kinds of rules:
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.stats import chi2
+
+
+@functools.lru_cache(maxsize=32)
+def _chi2_2dof(probability: float) -> float:
+    """χ² quantile, 2 degrees of freedom (cached: one gate per epoch otherwise costs ~0.1 ms)."""
+    return float(chi2.ppf(probability, 2))
 
 
 @dataclass
@@ -57,7 +64,7 @@ class QualityRules:
     @property
     def nis_gate(self) -> float:
         """χ² (2 dof) threshold of the position NIS."""
-        return float(chi2.ppf(self.nis_probability, 2))
+        return _chi2_2dof(self.nis_probability)
 
 
 @dataclass
@@ -108,9 +115,10 @@ class QualityMonitor:
             reasons.append(f"reported accuracy {acc:.1f} m >= {r.accuracy_max_m:g} m")
         if r.cn0 and np.isfinite(ep.cn0_4th_dbhz) and not ep.cn0_4th_dbhz > r.cn0_4th_min_dbhz:
             reasons.append(f"4th-worst C/N0 {ep.cn0_4th_dbhz:.1f} <= {r.cn0_4th_min_dbhz:g} dB-Hz")
-        if r.motion and np.isfinite(ep.speed_mps):
-            if ep.speed_mps > r.max_speed_mps:
-                reasons.append(f"GPS speed {ep.speed_mps:.1f} m/s > {r.max_speed_mps:g} m/s")
-            elif ep.speed_mps > r.moving_speed_mps and not walking:
-                reasons.append(f"GPS moving at {ep.speed_mps:.1f} m/s, accelerometer: standing")
+        speed = ep.speed_mps
+        if r.motion and math.isfinite(speed):
+            if speed > r.max_speed_mps:
+                reasons.append(f"GPS speed {speed:.1f} m/s > {r.max_speed_mps:g} m/s")
+            elif speed > r.moving_speed_mps and not walking:
+                reasons.append(f"GPS moving at {speed:.1f} m/s, accelerometer: standing")
         return Decision(not reasons, reasons)

@@ -16,7 +16,10 @@ noise), bias rate ``q_bias_rate_clean`` or ``q_bias_rate_interference`` (rad²/s
 magnetic interference is detected: the heading is then gyro-only and drifts freely), offset
 ``q_offset`` (rad²/s), coefficients ``q_coef`` (per s). Φ ≈ I + F·Δt and ``Q = G·Q·Gᵀ·Δt`` per
 propagation step (``step_s``, sub-steps summed over the input samples). After every update
-the error estimate is fed back into the nominal states and reset to zero (closed loop).
+the error estimate is fed back into the nominal states and reset to zero (closed loop). The
+propagation and the updates are compiled (numba: :func:`_propagate_steps`,
+:func:`_joseph_update`); :func:`run_hybrid` passes every step between two measurement samples
+in one call (the same steps as :meth:`PedestrianHybridEkf.propagate` of the streaming filter).
 
 Measurements per GPS epoch (Fig. 6.27), only when the epoch passes the quality monitor: position
 (N, E: ``z = p_gps − p̂``, R = the fix's covariance, else ``(σ0·HDOP)²``, times ``r_scale``;
@@ -56,9 +59,11 @@ standalone (no accepted fix), 2 hybrid (accepted fix while walking).
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from estimators.hybrid.gps_quality import Decision, GpsEpoch, QualityMonitor, QualityRules
@@ -68,10 +73,226 @@ I_GM = 8  # u_N, u_E (position), then w_N, w_E (velocity)
 N_GM = 4
 GPS_ERROR_MODELS = ("gauss_markov", "white")
 MODE_GPS, MODE_MEMS, MODE_HYBRID = 0, 1, 2
+_NO_SPEED = np.zeros(0)  # speed_given of _propagate_steps with free coefficients
 
 
 def _wrap(a):
     return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@numba.njit(cache=True)
+def _phi_rows(m, p0, p1, p23, gm_a, gm):
+    """``m ← Φ·m`` in place for the transition of :func:`_propagate_steps`: Φ = I except row 0
+    (``p0``: columns 2, 4, 5, 6, 7), row 1 (``p1``), Φ[2, 3] = ``p23`` and the Gauss–Markov
+    diagonal ``gm_a`` (rows 8–11). Rows 0 and 1 read row 2 before it is changed."""
+    n = m.shape[0]
+    for j in range(n):
+        r2, r4, r5, r6, r7 = m[2, j], m[4, j], m[5, j], m[6, j], m[7, j]
+        m[0, j] += p0[0] * r2 + p0[1] * r4 + p0[2] * r5 + p0[3] * r6 + p0[4] * r7
+        m[1, j] += p1[0] * r2 + p1[1] * r4 + p1[2] * r5 + p1[3] * r6 + p1[4] * r7
+        m[2, j] += p23 * m[3, j]
+        if gm:
+            for i in range(N_GM):
+                m[I_GM + i, j] *= gm_a[i]
+
+
+@numba.njit(cache=True)
+def _propagate_steps(bounds, i0, i1, dt, f, walking, psi_p, interference, speed_given,
+                     coef_free, gm, q_pos, q_bias_clean, q_bias_interf, q_offset, q_coef,
+                     tau_pos_s, tau_vel_s, pos, c, u, P, b, d, o, north, east, psi_out, v_out,
+                     cov_out):
+    """Propagation steps ``i0 … i1 − 1`` of the filter (module doc, eq. 6.35–6.37): step ``i``
+    covers the input samples ``bounds[i] … bounds[i + 1] − 1``. Per sample: heading ``ψ =
+    wrap(ψ_p − (b + d·τ) + o)`` (τ s since the step start), speed ``v`` (``f·c``, or
+    ``speed_given`` with frozen coefficients; 0 when not walking), position += v·[cos ψ, sin ψ]·Δt.
+    Per step: b += d·Δt, then ``P ← Φ·P·Φᵀ + Q`` with Φ = I + F·Δt and Q summed over the
+    sub-steps; the Gauss–Markov states decay by exp(−Δt/τ). ``pos`` (N, E m), ``u``, ``P`` are
+    updated in place; returns the new b (rad). Writes ``north``/``east`` (m) at each step start
+    (index ``bounds[i]``) and after each sample (index + 1), ``psi_out`` (rad) and ``v_out``
+    (m/s) per sample, ``cov_out[i]`` the N/E covariance (m²) at the step start."""
+    p0 = np.zeros(5)
+    p1 = np.zeros(5)
+    gm_a = np.ones(N_GM)
+    two_pi = 2.0 * np.pi
+    for k in range(i0, i1):
+        a0, a1 = bounds[k], bounds[k + 1]
+        n0, e0 = pos[0], pos[1]
+        north[a0], east[a0] = n0, e0
+        cov_out[k, 0, 0], cov_out[k, 0, 1] = P[0, 0], P[0, 1]
+        cov_out[k, 1, 0], cov_out[k, 1, 1] = P[1, 0], P[1, 1]
+        cum_n = cum_e = cum_dt = 0.0
+        vs = vc = moving = 0.0
+        fc0 = np.zeros(3)  # Σ cos ψ·f·Δt, Σ sin ψ·f·Δt (walking samples)
+        fs0 = np.zeros(3)
+        interf = False
+        for i in range(a0, a1):
+            dti = dt[i]
+            cum_dt += dti
+            tau = cum_dt - dti
+            psi = (psi_p[i] - (b + d * tau) + o + np.pi) % two_pi - np.pi
+            if coef_free:
+                v = f[i, 0] * c[0] + f[i, 1] * c[1] + f[i, 2] * c[2]
+            else:
+                v = speed_given[i]
+            v = max(v, 0.0) if walking[i] and np.isfinite(v) else 0.0
+            cs, sn = math.cos(psi), math.sin(psi)
+            cum_n += v * cs * dti
+            cum_e += v * sn * dti
+            north[i + 1] = n0 + cum_n
+            east[i + 1] = e0 + cum_e
+            psi_out[i] = psi
+            v_out[i] = v
+            vs += v * sn * dti
+            vc += v * cs * dti
+            if walking[i]:
+                moving += dti
+                if coef_free:
+                    for j in range(3):
+                        fd = f[i, j] * dti
+                        if np.isfinite(fd):
+                            fc0[j] += cs * fd
+                            fs0[j] += sn * fd
+            interf = interf or interference[i]
+        total = cum_dt
+        pos[0], pos[1] = n0 + cum_n, e0 + cum_e
+        b += d * total
+        # Φ (module doc): δψ = −δb + δo
+        p0[0], p0[1], p0[2], p0[3], p0[4] = vs, -vs, fc0[0], fc0[1], fc0[2]
+        p1[0], p1[1], p1[2], p1[3], p1[4] = -vc, vc, fs0[0], fs0[1], fs0[2]
+        if gm:
+            gm_a[0] = gm_a[1] = math.exp(-total / tau_pos_s)
+            gm_a[2] = gm_a[3] = math.exp(-total / tau_vel_s)
+        _phi_rows(P, p0, p1, total, gm_a, gm)
+        Pt = P.T.copy()
+        _phi_rows(Pt, p0, p1, total, gm_a, gm)  # (Φ·P·Φᵀ)ᵀ = Φ·(Φ·P)ᵀ
+        P[:, :] = Pt.T
+        qd = q_bias_interf if interf else q_bias_clean
+        P[0, 0] += q_pos * moving + 1e-6 * total
+        P[1, 1] += q_pos * moving + 1e-6 * total
+        P[2, 2] += qd * total**3 / 3.0
+        P[2, 3] += qd * total**2 / 2.0
+        P[3, 2] += qd * total**2 / 2.0
+        P[3, 3] += qd * total
+        P[4, 4] += q_offset * total
+        if coef_free:
+            for j in range(5, 8):
+                P[j, j] += q_coef * total
+        if gm:
+            for j in range(N_GM):
+                P[I_GM + j, I_GM + j] += 1.0 - gm_a[j] * gm_a[j]
+                u[j] *= gm_a[j]
+    return b
+
+
+@numba.njit(cache=True)
+def _inv_small(S):
+    """Inverse of a small (m ≤ 4) matrix by Gauss–Jordan elimination with partial pivoting
+    (plain loops: no LAPACK start-up in the compiled code)."""
+    m = S.shape[0]
+    A = S.copy()
+    inv = np.eye(m)
+    for c in range(m):
+        p = c
+        for r in range(c + 1, m):
+            if abs(A[r, c]) > abs(A[p, c]):
+                p = r
+        if A[p, c] == 0.0:
+            raise np.linalg.LinAlgError("Singular matrix")
+        if p != c:
+            for k in range(m):
+                A[c, k], A[p, k] = A[p, k], A[c, k]
+                inv[c, k], inv[p, k] = inv[p, k], inv[c, k]
+        piv = A[c, c]
+        for k in range(m):
+            A[c, k] /= piv
+            inv[c, k] /= piv
+        for r in range(m):
+            if r != c and A[r, c] != 0.0:
+                g = A[r, c]
+                for k in range(m):
+                    A[r, k] -= g * A[c, k]
+                    inv[r, k] -= g * inv[c, k]
+    return inv
+
+
+@numba.njit(cache=True)
+def _innovation_cov(P, H, R):
+    """``(P·Hᵀ, S = H·P·Hᵀ + R)``."""
+    n, m = P.shape[0], H.shape[0]
+    PHt = np.zeros((n, m))
+    for i in range(n):
+        for k in range(m):
+            acc = 0.0
+            for j in range(n):
+                acc += P[i, j] * H[k, j]
+            PHt[i, k] = acc
+    S = R.copy()
+    for a in range(m):
+        for c in range(m):
+            acc = 0.0
+            for j in range(n):
+                acc += H[a, j] * PHt[j, c]
+            S[a, c] += acc
+    return PHt, S
+
+
+@numba.njit(cache=True)
+def _nis(P, H, R, z):
+    """Normalised innovation squared ``zᵀ·(H·P·Hᵀ + R)⁻¹·z``."""
+    _PHt, S = _innovation_cov(P, H, R)
+    Si = _inv_small(S)
+    m = z.size
+    acc = 0.0
+    for a in range(m):
+        for c in range(m):
+            acc += z[a] * Si[a, c] * z[c]
+    return acc
+
+
+@numba.njit(cache=True)
+def _joseph_update(P, H, z, R):
+    """Kalman update of the error state: ``S = H·P·Hᵀ + R``, ``K = P·Hᵀ·S⁻¹``, ``x = K·z``,
+    ``P ← (I − K·H)·P·(I − K·H)ᵀ + K·R·Kᵀ`` (Joseph form; ``P`` in place). Returns ``x``."""
+    n, m = P.shape[0], H.shape[0]
+    PHt, S = _innovation_cov(P, H, R)
+    Si = _inv_small(S)
+    K = np.zeros((n, m))
+    for i in range(n):
+        for c in range(m):
+            acc = 0.0
+            for a in range(m):
+                acc += PHt[i, a] * Si[a, c]
+            K[i, c] = acc
+    x = np.zeros(n)
+    IKH = np.eye(n)
+    for i in range(n):
+        for a in range(m):
+            x[i] += K[i, a] * z[a]
+            for j in range(n):
+                IKH[i, j] -= K[i, a] * H[a, j]
+    A = np.zeros((n, n))  # (I − K·H)·P
+    for i in range(n):
+        for k in range(n):
+            g = IKH[i, k]
+            if g != 0.0:
+                for j in range(n):
+                    A[i, j] += g * P[k, j]
+    KR = np.zeros((n, m))
+    for i in range(n):
+        for c in range(m):
+            acc = 0.0
+            for a in range(m):
+                acc += K[i, a] * R[a, c]
+            KR[i, c] = acc
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += A[i, k] * IKH[j, k]
+            for a in range(m):
+                acc += KR[i, a] * K[j, a]
+            P[i, j] = acc
+    return x
 
 
 @dataclass
@@ -160,7 +381,7 @@ class HybridResult:
 
 class PedestrianHybridEkf:
     """Streaming filter: :meth:`propagate` over consecutive input samples, :meth:`gps_epoch` and
-    :meth:`heading_update` at their sample; ``P`` (``n × n``: 8, or 10 with the Gauss–Markov
+    :meth:`heading_update` at their sample; ``P`` (``n × n``: 8, or 12 with the Gauss–Markov
     fix-error states) and the nominal states are public."""
 
     def __init__(self, s: HybridSettings, pos_ne_m, coefficients=None, sigma_pos_m=None):
@@ -185,6 +406,8 @@ class PedestrianHybridEkf:
         self.monitor = QualityMonitor(s.rules)
         self.coef_hist_t: list[float] = []
         self.coef_hist: list[np.ndarray] = []
+        self._coef_hist_sorted = True  # coef_hist_t non-decreasing (bisect in _coef_mean)
+        self._coef_buf = np.empty((0, 3))  # coef_hist as rows (grown by doubling)
         self.nis_fail_since: float | None = None  # first of consecutive NIS rejections (s)
         self.nis_fail_innov: list[np.ndarray] = []  # their innovations (m)
 
@@ -200,47 +423,38 @@ class PedestrianHybridEkf:
 
     def propagate(self, dt, f, walking, psi_p, interference, speed_given=None):
         """Advance over samples with durations ``dt`` (K,), features ``f`` (K, 3); returns the
-        per-sample positions (K, 2) at the *end* of each sample, headings and speeds."""
-        s, n = self.s, self.n
-        dt = np.asarray(dt, float)
-        tau = np.cumsum(dt) - dt  # time since the step start at each sample
-        psi = self.heading(psi_p, tau)
-        v = self.speed(f, walking, speed_given)
-        cs, sn = np.cos(psi), np.sin(psi)
-        steps = np.column_stack([v * cs * dt, v * sn * dt])
-        path = self.pos + np.cumsum(steps, axis=0)
-        self.pos = path[-1].copy()
-        total = float(dt.sum())
-        self.b += self.d * total
-        # error dynamics, summed over the sub-steps
-        Phi = np.eye(n)
-        fdt = f * dt[:, None] if self.coef_free else np.zeros_like(f)
-        fdt = np.where(walking[:, None] & np.isfinite(fdt), fdt, 0.0)
-        Phi[0, 5:8] = cs @ fdt
-        Phi[1, 5:8] = sn @ fdt
-        vs, vc = float(np.sum(v * sn * dt)), float(np.sum(v * cs * dt))
-        Phi[0, 2], Phi[0, 4] = vs, -vs  # −v sinψ·δψ, δψ = −δb + δo
-        Phi[1, 2], Phi[1, 4] = -vc, vc
-        Phi[2, 3] = total
-        qd = s.q_bias_rate_interference if np.any(interference) else s.q_bias_rate_clean
-        Q = np.zeros((n, n))
-        moving = float(np.sum(dt[walking])) if np.any(walking) else 0.0
-        Q[0, 0] = Q[1, 1] = s.q_pos_m2ps * moving + 1e-6 * total
-        Q[2, 2] = qd * total**3 / 3.0
-        Q[2, 3] = Q[3, 2] = qd * total**2 / 2.0
-        Q[3, 3] = qd * total
-        Q[4, 4] = s.q_offset * total
-        if self.coef_free:
-            Q[5, 5] = Q[6, 6] = Q[7, 7] = s.q_coef * total
-        if self.gm:
-            a = np.repeat([math.exp(-total / s.gps_error_tau_s),
-                           math.exp(-total / s.gps_vel_tau_s)], 2)
-            i = np.arange(I_GM, I_GM + N_GM)
-            Phi[i, i] = a
-            Q[i, i] = 1.0 - a * a
-            self.u *= a
-        self.P = Phi @ self.P @ Phi.T + Q
-        return path, psi, v
+        per-sample positions (K, 2) at the *end* of each sample, headings and speeds. One
+        propagation step (eq. 6.35–6.37, :func:`_propagate_steps`)."""
+        dt = np.ascontiguousarray(dt, float)
+        k = dt.size
+        north, east = np.empty(k + 1), np.empty(k + 1)
+        psi, v = np.empty(k), np.empty(k)
+        bounds = np.array([0, k], np.int64)
+        self._steps(bounds, 0, 1, dt, np.ascontiguousarray(f, float).reshape(k, 3),
+                    np.ascontiguousarray(walking, bool), np.ascontiguousarray(psi_p, float),
+                    np.ascontiguousarray(interference, bool),
+                    None if speed_given is None else np.ascontiguousarray(speed_given, float),
+                    north, east, psi, v, np.empty((1, 2, 2)))
+        return np.column_stack([north[1:], east[1:]]), psi, v
+
+    def _steps(self, bounds, i0, i1, dt, f, walking, psi_p, interference, speed_given, north,
+               east, psi_out, v_out, cov_out):
+        """Propagation steps ``i0 … i1 − 1`` over samples ``bounds[i] … bounds[i + 1] − 1``
+        (:func:`_propagate_steps`; contiguous arrays of the input samples)."""
+        s = self.s
+        if speed_given is None:
+            if not self.coef_free:
+                raise ValueError("speed_given is required without free coefficients")
+            speed_given = _NO_SPEED  # not read with free coefficients
+        for name in ("P", "pos", "u", "c"):  # the kernel needs contiguous float arrays
+            a = getattr(self, name)
+            if a.dtype != np.float64 or not a.flags.c_contiguous:
+                setattr(self, name, np.ascontiguousarray(a, np.float64))
+        self.b = _propagate_steps(
+            bounds, i0, i1, dt, f, walking, psi_p, interference, speed_given, self.coef_free,
+            self.gm, s.q_pos_m2ps, s.q_bias_rate_clean, s.q_bias_rate_interference, s.q_offset,
+            s.q_coef, s.gps_error_tau_s, s.gps_vel_tau_s, self.pos, self.c, self.u, self.P,
+            float(self.b), float(self.d), float(self.o), north, east, psi_out, v_out, cov_out)
 
     def _apply(self, x):
         self.pos += x[:2]
@@ -253,11 +467,11 @@ class PedestrianHybridEkf:
             self.u += x[I_GM:I_GM + N_GM]
 
     def _update(self, z, H, R):
-        S = H @ self.P @ H.T + R
-        K = self.P @ H.T @ np.linalg.inv(S)
-        x = K @ z
-        IKH = np.eye(self.n) - K @ H
-        self.P = IKH @ self.P @ IKH.T + K @ R @ K.T  # Joseph form
+        """EKF update (Joseph form, :func:`_joseph_update`), then the closed-loop feedback."""
+        self.P = np.ascontiguousarray(self.P, np.float64)
+        x = _joseph_update(self.P, np.ascontiguousarray(H, np.float64),
+                           np.ascontiguousarray(z, np.float64),
+                           np.ascontiguousarray(R, np.float64))
         self._apply(x)
 
     # -- measurements -------------------------------------------------------------------------
@@ -270,8 +484,14 @@ class PedestrianHybridEkf:
         return z
 
     def _coef_mean(self, t_s):
+        """Mean coefficients of the updates in [t_s − coef_window_s, t_s) (None: none)."""
         r = self.s.rules
-        sel = [c for tc, c in zip(self.coef_hist_t, self.coef_hist, strict=True)
+        ts = self.coef_hist_t
+        if self._coef_hist_sorted:
+            sel = self._coef_buf[bisect.bisect_left(ts, t_s - r.coef_window_s):
+                                 bisect.bisect_left(ts, t_s)]
+            return sel.mean(axis=0) if len(sel) else None
+        sel = [c for tc, c in zip(ts, self.coef_hist, strict=True)
                if t_s - r.coef_window_s <= tc < t_s]
         return np.mean(sel, axis=0) if sel else None
 
@@ -297,7 +517,15 @@ class PedestrianHybridEkf:
         innov = ep.pos_ne_m - self.pos
         if not self.gm:
             return innov, H, cov * s.r_scale
-        L = np.linalg.cholesky(0.5 * (cov + cov.T) + 1e-9 * np.eye(2))
+        # L·Lᵀ = ½(C + Cᵀ) + 1e-9·I (2 × 2 Cholesky)
+        c00 = cov[0, 0] + 1e-9
+        c10 = 0.5 * (cov[1, 0] + cov[0, 1])
+        l00 = math.sqrt(c00)  # c00 > 0 (above)
+        l10 = c10 / l00
+        r11 = cov[1, 1] + 1e-9 - l10 * l10
+        if not r11 > 0:  # not positive definite: LinAlgError, as from LAPACK
+            raise np.linalg.LinAlgError("fix covariance is not positive definite")
+        L = np.array([[l00, 0.0], [l10, math.sqrt(r11)]])
         H[:, I_GM:I_GM + 2] = L
         return innov - L @ self.u[:2], H, cov * (s.gps_white_fraction ** 2 * s.r_scale)
 
@@ -308,9 +536,10 @@ class PedestrianHybridEkf:
         dec = self.monitor.screen(ep, walking)
         innov, H, R_pos = self.position_model(ep)
         innov_raw = innov.copy()
-        S_pos = H @ self.P @ H.T + R_pos
-        nis = float(innov @ np.linalg.solve(S_pos, innov))
-        psi_now = float(self.heading(psi_p_now, 0.0))
+        self.P = np.ascontiguousarray(self.P, np.float64)
+        nis = _nis(self.P, H, np.ascontiguousarray(R_pos, np.float64),
+                   np.ascontiguousarray(innov, np.float64))
+        psi_now = (psi_p_now - self.b + self.o + math.pi) % (2.0 * math.pi) - math.pi  # ψ̂
         v_now = float(f_now @ self.c) if self.coef_free else speed_now
         rec = EpochRecord(ep.t_ns, -1, dec, MODE_MEMS, innov, nis, float("nan"), float("nan"),
                           self.c.copy(), self.b, self.o)
@@ -385,8 +614,14 @@ class PedestrianHybridEkf:
                                        f"(> {r.coef_jump_mps:g}): previous minute's mean used")
                     rec.coefficients = self.c.copy()
                     return rec
+        if self.coef_hist_t and t_s < self.coef_hist_t[-1]:
+            self._coef_hist_sorted = False  # out-of-order streaming input: _coef_mean scans
         self.coef_hist_t.append(t_s)
         self.coef_hist.append(self.c.copy())
+        k = len(self.coef_hist)
+        if k > len(self._coef_buf):
+            self._coef_buf = np.concatenate([self._coef_buf, np.empty((max(64, k), 3))])
+        self._coef_buf[k - 1] = self.c
         rec.mode = MODE_HYBRID if walking else MODE_GPS
         rec.coefficients = self.c.copy()
         rec.bias_rad, rec.offset_rad = self.b, self.o
@@ -397,33 +632,51 @@ def run_hybrid(inp: HybridInputs, s: HybridSettings, epochs: list[GpsEpoch], t0_
                init_pos_ne_m=None) -> HybridResult:
     """Batch run over the input samples (``t_s`` from ``t0_ns``). ``init_pos_ne_m``: start
     position (m; e.g. the PNS start) with σ ``sigma_init_pos_m``; None = start at the first
-    epoch that passes the pre-filter rules (NaN positions before)."""
+    epoch that passes the pre-filter rules (NaN positions before). Propagation steps start every
+    ``step_s``, at every epoch's sample and every heading-aiding sample; the steps between two
+    measurement samples run in one :func:`_propagate_steps` call (the same steps as
+    :meth:`PedestrianHybridEkf.propagate`)."""
     t = np.asarray(inp.t_s, float)
     K = t.size
     f = np.column_stack([inp.mean_mps2, inp.freq_hz, inp.std_mps2])
-    f = np.where(np.isfinite(f), f, 0.0)
-    walking = np.asarray(inp.walking, bool)
+    f = np.ascontiguousarray(np.where(np.isfinite(f), f, 0.0))
+    walking = np.ascontiguousarray(inp.walking, bool)
+    psi_p = np.ascontiguousarray(inp.psi_primary_rad, float)
+    interference = np.ascontiguousarray(inp.interference, bool)
+    speed_given = None if inp.speed_mps is None else np.ascontiguousarray(inp.speed_mps, float)
     dt = np.diff(t, append=t[-1] + (t[-1] - t[-2] if K > 1 else 0.0))
     ep_t = np.array([(e.t_ns - t0_ns) / 1e9 for e in epochs])
     ep_idx = np.clip(np.searchsorted(t, ep_t), 0, K - 1) if len(epochs) else np.zeros(0, int)
     n_step = max(1, int(round(s.step_s / max(float(np.median(dt)), 1e-6))))
     h_step = max(1, int(round(1.0 / s.heading_rate_hz / max(float(np.median(dt)), 1e-6))))
-    events = sorted(set(range(0, K, n_step)) | set(ep_idx.tolist()) | set(range(0, K, h_step)))
-    events.append(K)
-    north = np.full(K, np.nan)
-    east = np.full(K, np.nan)
+    heading_marks = np.arange(0, K, h_step)
+    events = np.unique(np.concatenate([np.arange(0, K, n_step), ep_idx, heading_marks]))
+    bounds = np.append(events, K).astype(np.int64)
+    # samples with a measurement: a GPS epoch, or heading aiding (clean field)
+    clean = np.asarray(inp.field_clean, bool) & np.isfinite(inp.psi_aiding_rad)
+    heading_at = np.zeros(K, bool)
+    if s.use_heading:
+        heading_at[heading_marks] = clean[heading_marks]
+    meas = np.zeros(K, bool)
+    meas[ep_idx] = True
+    meas |= heading_at
+    starts = np.flatnonzero(meas[events])  # event indices that open a run of steps
+    runs = np.append(np.union1d(starts, [0]), events.size)
+    north = np.full(K + 1, np.nan)  # + 1: the end of the last step
+    east = np.full(K + 1, np.nan)
     psi_out = np.full(K, np.nan)
     v_out = np.zeros(K)
+    cov_out = np.zeros((events.size, 2, 2))
+    stepped = np.zeros(events.size, bool)
     ekf = None
     if init_pos_ne_m is not None and np.isfinite(init_pos_ne_m).all():
         ekf = PedestrianHybridEkf(s, init_pos_ne_m, inp.coefficients)
     by_index: dict[int, list[int]] = {}
     for j, k in enumerate(ep_idx.tolist()):
         by_index.setdefault(k, []).append(j)
-    records, step_idx, covs, h_idx, h_innov = [], [], [], [], []
-    clean = np.asarray(inp.field_clean, bool) & np.isfinite(inp.psi_aiding_rad)
-    heading_marks = set(range(0, K, h_step))
-    for a, b in zip(events[:-1], events[1:], strict=True):
+    records, h_idx, h_innov = [], [], []
+    for i0, i1 in zip(runs[:-1].tolist(), runs[1:].tolist(), strict=True):
+        a = int(events[i0])
         # measurements at sample a (before propagating from it)
         for j in by_index.get(a, []):
             ep = epochs[j]
@@ -439,30 +692,18 @@ def run_hybrid(inp: HybridInputs, s: HybridSettings, epochs: list[GpsEpoch], t0_
                 sig = math.sqrt(max(ep.cov_ne_m2[0, 0], 1e-6)) if np.isfinite(
                     ep.cov_ne_m2).all() else s.sigma0_pos_m * max(ep.hdop, 1.0)
                 ekf = PedestrianHybridEkf(s, ep.pos_ne_m, inp.coefficients, sig)
-            sp = inp.speed_mps[a] if inp.speed_mps is not None else 0.0
-            rec = ekf.gps_epoch(ep, float(t[a]), f[a], bool(walking[a]),
-                                float(inp.psi_primary_rad[a]), float(sp))
+            sp = speed_given[a] if speed_given is not None else 0.0
+            rec = ekf.gps_epoch(ep, float(t[a]), f[a], bool(walking[a]), float(psi_p[a]),
+                                float(sp))
             rec.index = a
             records.append(rec)
         if ekf is None:
             continue
-        if s.use_heading and a in heading_marks and clean[a]:
-            h_innov.append(ekf.heading_update(float(inp.psi_primary_rad[a]),
-                                              float(inp.psi_aiding_rad[a])))
+        if heading_at[a]:
+            h_innov.append(ekf.heading_update(float(psi_p[a]), float(inp.psi_aiding_rad[a])))
             h_idx.append(a)
-        sl = slice(a, b)
-        if inp.speed_mps is not None:
-            speed_given = inp.speed_mps[sl]
-        else:
-            speed_given = None
-        north[a], east[a] = ekf.pos
-        step_idx.append(a)
-        covs.append(ekf.P[:2, :2].copy())
-        path, psi, v = ekf.propagate(dt[sl], f[sl], walking[sl], inp.psi_primary_rad[sl],
-                                     inp.interference[sl], speed_given)
-        if b - a > 1:
-            north[a + 1:b], east[a + 1:b] = path[:-1, 0], path[:-1, 1]
-        psi_out[sl], v_out[sl] = psi, v
-    return HybridResult(north, east, psi_out, v_out, np.asarray(step_idx, int),
-                        np.asarray(covs).reshape(-1, 2, 2), records, np.asarray(h_idx, int),
-                        np.asarray(h_innov))
+        ekf._steps(bounds, i0, i1, dt, f, walking, psi_p, interference, speed_given, north,
+                   east, psi_out, v_out, cov_out)
+        stepped[i0:i1] = True
+    return HybridResult(north[:K], east[:K], psi_out, v_out, events[stepped].astype(int),
+                        cov_out[stepped], records, np.asarray(h_idx, int), np.asarray(h_innov))

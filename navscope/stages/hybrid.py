@@ -37,7 +37,8 @@ fix of the stream), and static ``/metrics/hybrid/{p95_2d_m, max_2d_m, rms_2d_m, 
 path_max_m, pns_p95_2d_m, pns_max_2d_m, gps_p95_2d_m, gps_max_2d_m, nees_in_bounds_fraction,
 nees_mean, outlier_rejection_recall, good_fix_rejection_rate, outliers, fixes}``: ``path_*`` is
 the distance of each hybrid position to the reference path (the nearest truth position at any
-time — the thesis's "within X m of the reference" figure), ``pns_*`` the PNS-only track of the
+time — the thesis's "within X m of the reference" figure; exact, with the k-d tree queried only
+for the points that can reach the percentile), ``pns_*`` the PNS-only track of the
 same run, ``gps_*`` the GPS-only fixes. The simulator's outlier flags are not recorded, so an
 **outlier** for scoring is a fix whose 2-D error against truth exceeds ``outlier_error_m`` (15
 m); recall = rejected outliers / outliers, good-fix rejection rate = rejected good fixes / good
@@ -149,6 +150,43 @@ def _circ_smooth(a_rad, n):
     i = np.arange(a_rad.size)
     lo, hi = np.clip(i - half, 0, a_rad.size), np.clip(i + half + 1, 0, a_rad.size)
     return np.angle(c[hi] - c[lo])
+
+
+def _path_distance_tail(ref_xy, ref_t_ns, xy, t_ns, q) -> np.ndarray:
+    """Distances (m) of the points ``xy`` to the nearest reference point ``ref_xy`` with the
+    same ``q``-th percentile (``np.percentile``, linear) and maximum as the exact
+    nearest-neighbour distances, at a fraction of the k-d tree queries: exact for every point
+    that can reach the percentile, 0 for the others (their distance is certainly below it).
+
+    An upper bound ``u`` of each distance is the distance to the reference points at its time
+    and ±1, ±2, ±3 s. For a level ``L`` (0.8 × the percentile of ``u``, lowered by 0.8 until it
+    holds, finally 0), the points with ``u < L`` have distances below ``L``; when those plus the
+    exact distances below ``L`` are fewer than ⌊q/100·(n − 1)⌋, the two order statistics that
+    the percentile interpolates (and the maximum) are all ≥ ``L`` and exact."""
+    n = len(xy)
+    d = np.zeros(n)
+    if n == 0:
+        return d
+    j0 = np.clip(np.searchsorted(ref_t_ns, t_ns), 0, len(ref_xy) - 1)
+    dt_ref = float(np.median(np.diff(ref_t_ns))) if len(ref_t_ns) > 1 else 1e9
+    w = max(1, int(round(1e9 / max(dt_ref, 1.0))))  # reference samples per second
+    ub2 = np.full(n, np.inf)
+    for off in range(-3 * w, 3 * w + 1, w):
+        j = np.clip(j0 + off, 0, len(ref_xy) - 1)
+        ub2 = np.minimum(ub2, (xy[:, 0] - ref_xy[j, 0]) ** 2 + (xy[:, 1] - ref_xy[j, 1]) ** 2)
+    tree = cKDTree(ref_xy, leafsize=64)  # exact for any layout; 64: faster on dense paths
+    rank = int(math.floor(q / 100.0 * (n - 1)))
+    done = np.zeros(n, bool)
+    level = 0.8 * float(np.sqrt(np.percentile(ub2, q)))
+    while True:
+        if level < 1e-3:
+            level = 0.0
+        new = ~done & (ub2 >= (level * (1.0 - 1e-9)) ** 2)  # margin for rounding
+        d[new] = tree.query(xy[new])[0]
+        done |= new
+        if level == 0.0 or (n - done.sum()) + int(np.sum(d[done] < level)) < rank:
+            return d
+        level *= 0.8
 
 
 def gps_epochs(block: Block, prefix: str) -> list[GpsEpoch]:
@@ -351,8 +389,8 @@ class HybridStage:
             sink.metric("/metrics/hybrid/rms_2d_m", float(np.sqrt(np.mean(e**2))))
             sink.metric("/metrics/hybrid/covered_fraction", float(fin.mean()))
             # distance to the reference path (thesis §6.3.3.3: "within 10 m of the reference")
-            tree = cKDTree(enu[:, :2])
-            d_path, _ = tree.query(np.column_stack([res.east_m[fin], res.north_m[fin]]))
+            d_path = _path_distance_tail(enu[:, :2], tt, np.column_stack(
+                [res.east_m[fin], res.north_m[fin]]), t_ns[fin], 95.0)
             sink.metric("/metrics/hybrid/path_p95_m", float(np.percentile(d_path, 95)))
             sink.metric("/metrics/hybrid/path_max_m", float(d_path.max()))
         pns_pos = block.products["pns"].get("pos_ned_m")
@@ -382,18 +420,18 @@ class HybridStage:
         if (~outlier).any():
             sink.metric("/metrics/hybrid/good_fix_rejection_rate",
                         float((~accepted[~outlier]).mean()))
-        # NEES of the position at every epoch (2 dof, two-sided 95 %)
-        k = np.searchsorted(res.step_index, np.array([r.index for r in res.epochs]),
-                            side="right") - 1
+        # NEES of the position at every epoch (2 dof, two-sided 95 %): dᵀ·C⁻¹·d at the epoch's
+        # sample with C the covariance at the start of its propagation step
+        idx = np.array([r.index for r in res.epochs], int)
+        k = np.searchsorted(res.step_index, idx, side="right") - 1
         lo, hi = chi2.ppf(0.025, 2), chi2.ppf(0.975, 2)
-        nees = []
-        for r, j in zip(res.epochs, k, strict=True):
-            if r.index < 0 or j < 0 or not np.isfinite(res.north_m[r.index]):
-                continue
-            d = np.array([res.north_m[r.index] - tn[r.index], res.east_m[r.index] - te[r.index]])
-            nees.append(float(d @ np.linalg.solve(res.cov_ne_m2[j], d)))
-        if nees:
-            nees = np.asarray(nees)
+        use = (idx >= 0) & (k >= 0)
+        use[use] = np.isfinite(res.north_m[idx[use]])
+        i, k = idx[use], k[use]
+        if i.size:
+            d = np.column_stack([res.north_m[i] - tn[i], res.east_m[i] - te[i]])
+            x = np.linalg.solve(res.cov_ne_m2[k], d[:, :, None])[:, :, 0]
+            nees = d[:, 0] * x[:, 0] + d[:, 1] * x[:, 1]
             sink.metric("/metrics/hybrid/nees_in_bounds_fraction",
                         float(np.mean((nees >= lo) & (nees <= hi))))
             sink.metric("/metrics/hybrid/nees_mean", float(nees.mean()))
