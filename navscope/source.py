@@ -76,17 +76,19 @@ class LazyMessages(MutableMapping):
 
     def __init__(self, rec: Recording, pending: dict):
         self._rec = rec
-        self._pending = pending  # topic -> (TopicData, payloads kept after the drops)
+        self._pending = pending  # topic -> (TopicData, file positions kept after the drops)
         self._data: dict[str, list] = {}
 
     def _decode(self, topic: str) -> list:
-        td, payloads = self._pending.pop(topic)
-        msgs = []
-        for payload in payloads:
+        td, keep = self._pending.pop(topic)
+        msgs, bad = [], 0
+        for payload in td.payloads_at(keep):
             try:
                 msgs.append(cdr.decode(td.channel.schema, payload, td.channel.schema_text))
             except Exception:  # noqa: BLE001 - a bad record is reported, not fatal
-                self._rec.damage.append(Damage(0, 0, f"undecodable message on {topic}"))
+                bad += 1
+        if bad:  # counted per topic, as for the fixed-layout topics
+            self._rec.damage.append(Damage(0, 0, f"{bad} undecodable messages on {topic}"))
         msgs.sort(key=lambda x: x.stamp_ns)
         return msgs
 
@@ -94,7 +96,7 @@ class LazyMessages(MutableMapping):
         """Whether ``topic`` has messages, without decoding it (a topic whose every record is
         undecodable counts as present until it is read)."""
         if topic in self._pending:
-            return bool(self._pending[topic][1])
+            return len(self._pending[topic][1]) > 0
         return bool(self._data.get(topic))
 
     def __getitem__(self, topic: str) -> list:
@@ -128,7 +130,8 @@ def load(rec: Recording, drops: list[Drop] = (), topics: list[str] | None = None
     in device-time order, with drops applied."""
     raw = rec.read_raw(topics)
     columns, pending, skipped = {}, {}, set()
-    for topic, td in raw.items():
+    for topic in list(raw):
+        td = raw.pop(topic)  # a fixed-layout topic's raw bytes are freed once decoded
         kind = cdr.KIND_BY_SCHEMA.get(td.channel.schema)
         if kind is None:
             skipped.add(f"{topic} ({td.channel.schema or 'no schema'})")
@@ -139,8 +142,8 @@ def load(rec: Recording, drops: list[Drop] = (), topics: list[str] | None = None
 
             columns[topic] = bulk_columns(td.channel, kind, td, bad)
         else:
-            stamps = np.array([cdr.stamp_ns_of(p) for p in td.payloads], np.int64)
-            pending[topic] = (td, stamps)
+            pending[topic] = (td.detach(), td.stamps_ns())  # not a view of the whole read
+        del td
     starts = [c["stamp_ns"][0] for c in columns.values() if len(c["stamp_ns"])]
     starts += [int(st.min()) for _, st in pending.values() if st.size]
     t0 = int(min(starts)) if starts else 0
@@ -154,6 +157,6 @@ def load(rec: Recording, drops: list[Drop] = (), topics: list[str] | None = None
         for drop in drops:
             if topic_matches(topic, drop.pattern):
                 keep &= ~drop.mask(stamps, t0)
-        pending[topic] = (td, [p for p, k in zip(td.payloads, keep, strict=True) if k])
+        pending[topic] = (td, np.flatnonzero(keep))
     return Block(start_ns=t0, columns=columns, messages=LazyMessages(rec, pending),
                  skipped=sorted(skipped))

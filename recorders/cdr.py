@@ -13,6 +13,7 @@ the first byte after the 4-byte encapsulation header.
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 from functools import cache
 from typing import Any
@@ -246,9 +247,173 @@ def encode(msg, frame_id: str | None = None) -> bytes:
 
 
 def decode(schema: str, data: bytes, schema_text: str | None = None):
-    """Message dataclass from CDR bytes (per-message path)."""
+    """Message dataclass from CDR bytes (per-message path).
+
+    Variable-size navscope types written with navscope's own definition go through a direct
+    decoder (:data:`_FAST`, same result and same failures as ``mcap_ros2``'s, 2-10x faster);
+    any other definition text (older or foreign writers) or big-endian data through
+    ``mcap_ros2``'s dynamic decoder."""
     kind = KIND_BY_SCHEMA[schema]
+    fast = _FAST.get(schema)
+    if (fast is not None and len(data) >= 4 and data[1] & 1
+            and (not schema_text or schema_text == _definition_text(schema))):
+        return fast(data)
     return kind.from_ros(decoder_for(schema, schema_text or definition(schema))(data))
+
+
+@cache
+def _definition_text(schema: str) -> str:
+    return definition(schema)
+
+
+# ------------------------------------------------------------- direct decoders, variable types
+# They follow mcap_ros2's CdrReader exactly (little-endian only): primitives aligned to their
+# size relative to byte 4; a string is a uint32 length (NUL included; 0 or 1 = empty) and UTF-8
+# bytes; a uint8[] is a slice that may come out short at the end of the data (no error, as in
+# mcap_ros2); reading any other value past the end raises; trailing bytes are ignored.
+
+_U8 = struct.Struct("<B").unpack_from
+_U16 = struct.Struct("<H").unpack_from
+_U32 = struct.Struct("<I").unpack_from
+_F64 = struct.Struct("<d").unpack_from
+_F64X3 = struct.Struct("<ddd").unpack_from
+_STAMP = struct.Struct("<iI").unpack_from
+
+
+def _align(off: int, size: int) -> int:
+    return off + (-(off - 4)) % size
+
+
+def _string(data: bytes, off: int) -> tuple[str, int]:
+    off = _align(off, 4)
+    n = _U32(data, off)[0]
+    off += 4
+    if n <= 1:
+        return "", off + n
+    return data[off:off + n - 1].decode("utf-8"), off + n
+
+
+def _u8_seq(data: bytes, off: int) -> tuple[bytes, int]:
+    off = _align(off, 4)
+    n = _U32(data, off)[0]
+    off += 4
+    return data[off:off + n], off + n
+
+
+def _f64_seq(data: bytes, off: int) -> tuple[np.ndarray, int]:
+    off = _align(off, 4)
+    n = _U32(data, off)[0]
+    off += 4
+    if n == 0:
+        return np.empty(0, np.float64), off
+    off = _align(off, 8)
+    return np.frombuffer(data, "<f8", n, off).astype(np.float64), off + 8 * n
+
+
+def _f64(data: bytes, off: int) -> tuple[float, int]:
+    off = _align(off, 8)
+    return _F64(data, off)[0], off + 8
+
+
+def _header_ns(data: bytes) -> tuple[int, int]:
+    """Device time (ns) and the offset after ``std_msgs/Header`` (frame_id read and checked)."""
+    sec, nanosec = _STAMP(data, 4)
+    _, off = _string(data, 12)
+    return sec * 1_000_000_000 + nanosec, off
+
+
+def _fast_raw(data: bytes) -> m.GnssRaw:
+    stamp, off = _header_ns(data)
+    tow, off = _f64(data, off)
+    off = _align(off, 2)
+    week = _U16(data, off)[0]
+    system, off = _u8_seq(data, off + 2)
+    prn, off = _u8_seq(data, off)
+    off = _align(off, 4)
+    count = _U32(data, off)[0]
+    off += 4
+    signal = []
+    for _ in range(count):  # _string inlined
+        off += (4 - off) % 4
+        n = _U32(data, off)[0]
+        off += 4
+        signal.append("" if n <= 1 else data[off:off + n - 1].decode("utf-8"))
+        off += n
+    arrays = {}
+    for name in _RAW_ARRAYS:
+        arrays[name], off = _f64_seq(data, off)
+    return m.GnssRaw(stamp, tow, week, np.frombuffer(system, np.uint8).copy(),
+                     np.frombuffer(prn, np.uint8).copy(), signal, **arrays)
+
+
+def _fast_quality(data: bytes) -> m.GpsQuality:
+    stamp, off = _header_ns(data)
+    fix_type = _U8(data, off)[0]
+    off = _align(off + 1, 8)
+    hdop, vdop, pdop = _F64X3(data, off)
+    num_used = _U8(data, off + 24)[0]
+    off = _align(off + 25, 4)
+    count = _U32(data, off)[0]
+    off += 4
+    sats = []
+    status = m.SatelliteStatus
+    for _ in range(count):  # _string and _align inlined: this loop dominates the type
+        off += (4 - off) % 4
+        n = _U32(data, off)[0]
+        off += 4
+        if n <= 1:
+            system = ""
+        else:
+            system = data[off:off + n - 1].decode("utf-8")
+        off += n
+        prn = _U8(data, off)[0]
+        off += 1
+        off += (4 - off) % 8
+        cn0, elev, azim = _F64X3(data, off)
+        used = _U8(data, off + 24)[0] != 0
+        off += 25
+        sats.append(status(system, prn, cn0, elev, azim, used))
+    return m.GpsQuality(stamp, fix_type, hdop, vdop, pdop, num_used, sats)
+
+
+def _fast_truth_gnss(data: bytes) -> m.TruthGnss:
+    stamp, off = _header_ns(data)
+    prn, off = _u8_seq(data, off)
+    arrays = {}
+    for name in _TRUTH_GNSS:
+        arrays[name], off = _f64_seq(data, off)
+    return m.TruthGnss(stamp, np.frombuffer(prn, np.uint8).copy(), **arrays)
+
+
+def _fast_text(data: bytes) -> m.TextEvent:
+    stamp, off = _header_ns(data)
+    level, off = _string(data, off)
+    text, _ = _string(data, off)
+    return m.TextEvent(stamp, level, text)
+
+
+def _fast_nmea(data: bytes) -> m.NmeaSentence:
+    stamp, off = _header_ns(data)
+    return m.NmeaSentence(stamp, _string(data, off)[0])
+
+
+def _fast_if(data: bytes) -> m.GnssIf:
+    stamp, off = _header_ns(data)
+    rate, off = _f64(data, off)
+    if_hz, off = _f64(data, off)
+    fmt, off = _string(data, off)
+    return m.GnssIf(stamp, rate, if_hz, fmt, bytes(_u8_seq(data, off)[0]))
+
+
+def _fast_device(data: bytes) -> m.DeviceRaw:
+    stamp, off = _header_ns(data)
+    return m.DeviceRaw(stamp, bytes(_u8_seq(data, off)[0]))
+
+
+_FAST = {KINDS[m.GnssRaw].schema: _fast_raw, KINDS[m.GpsQuality].schema: _fast_quality,
+         KINDS[m.TruthGnss].schema: _fast_truth_gnss, KINDS[m.TextEvent].schema: _fast_text,
+         KINDS[m.NmeaSentence].schema: _fast_nmea, KINDS[m.GnssIf].schema: _fast_if,
+         KINDS[m.DeviceRaw].schema: _fast_device}
 
 
 def stamp_ns_of(data: bytes) -> int:

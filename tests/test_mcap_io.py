@@ -4,8 +4,9 @@ import mcap.reader
 import numpy as np
 import pytest
 
+from recorders import cdr
 from recorders import messages as m
-from recorders.mcap_io import NotMcapError, Recording, RecordingWriter, topic_matches
+from recorders.mcap_io import Damage, NotMcapError, Recording, RecordingWriter, topic_matches
 from tests.recordings import sample_messages, write_circle_recording
 
 
@@ -138,3 +139,96 @@ def test_refuses_to_overwrite(tmp_path):
 ])
 def test_topic_globs(pattern, topic, expected):
     assert topic_matches(topic, pattern) is expected
+
+
+def _reference_read_raw(rec):
+    """The record walk of the previous pure-Python reader (MCAP spec: opcode u8, length u64,
+    body), kept as the reference for the compiled one: {topic: (payloads, log times)} and the
+    damage it reports."""
+    from recorders.mcap_io import _KNOWN_OPS
+
+    out, orphans = {}, {}
+    rec.damage[:] = [d for d in rec.damage if not d.reason.startswith("damaged chunk")]
+    for chunk in rec._chunks:  # chunk damage found again, in chunk order, after the top level
+        data = rec._decompress(chunk)
+        pos, end = 0, len(data)
+        while pos + 9 <= end:
+            op, length = data[pos], int.from_bytes(data[pos + 1: pos + 9], "little")
+            if op not in _KNOWN_OPS or pos + 9 + length > end:
+                rec._note_chunk_damage(chunk, pos)
+                break
+            off = pos + 9
+            if op == 0x05:
+                cid = int.from_bytes(data[off: off + 2], "little")
+                info = rec.channels.get(cid)
+                if info is None:
+                    orphans[cid] = orphans.get(cid, 0) + 1
+                else:
+                    p, t = out.setdefault(info.topic, ([], []))
+                    t.append(int.from_bytes(data[off + 6: off + 14], "little"))
+                    p.append(data[off + 22: off + length])
+            pos += 9 + length
+    damage = [str(d) for d in rec.damage]
+    damage += [str(Damage(0, 0, f"{n} messages of channel {c} whose definition was lost"))
+               for c, n in orphans.items()]
+    return out, damage
+
+
+def _check_against_reference(path):
+    want, want_damage = _reference_read_raw(Recording(path))
+    rec = Recording(path)
+    got = rec.read_raw()
+    assert [str(d) for d in rec.damage] == want_damage
+    assert list(got) == list(want)  # same topics, in the order of their first message
+    for topic, (payloads, logs) in want.items():
+        assert got[topic].payloads == payloads
+        assert got[topic].log_ns.tolist() == [t - (1 << 64) if t >> 63 else t for t in logs]
+        assert got[topic].stamps_ns().tolist() == [cdr.stamp_ns_of(p) for p in payloads]
+    return rec
+
+
+def test_compiled_record_walk_equals_the_python_reference(tmp_path):
+    """read_raw (numba record walk, exact-size gather) returns the payloads, log times and
+    damage the plain Python walk finds, on a clean file, cut files, zeroed blocks, garbage,
+    and messages whose channel definition is lost."""
+    path = tmp_path / "c.mcap"
+    write_circle_recording(path, duration_s=30.0, chunk_bytes=16 * 1024)
+    with RecordingWriter(path2 := tmp_path / "all.mcap") as w:
+        for topic, msg in sample_messages():
+            w.write(topic, msg)
+    _check_against_reference(path2)
+    data = path.read_bytes()
+    _check_against_reference(path)
+    rng = np.random.default_rng(3)
+    for k in range(12):
+        bad = bytearray(data)
+        if k < 4:
+            bad = bad[: int(rng.integers(100, len(data)))]
+        else:
+            for _ in range(k - 2):
+                at = int(rng.integers(8, len(bad) - 600))
+                bad[at: at + 500] = rng.integers(0, 256, 500, np.uint8).tobytes() if k % 2 \
+                    else bytes(500)
+        p = tmp_path / f"bad{k}.mcap"
+        p.write_bytes(bytes(bad))
+        _check_against_reference(p)
+    # a channel whose definition is lost: messages counted as damage, the rest read
+    ref, rec = Recording(path), Recording(path)
+    for r in (ref, rec):
+        del r.channels[next(c.id for c in r.channels.values() if c.topic == "/baro")]
+    want, want_damage = _reference_read_raw(ref)
+    got = rec.read_raw()
+    assert "/baro" not in got and list(got) == list(want)
+    assert [str(d) for d in rec.damage] == want_damage
+    assert want_damage[-1].endswith("whose definition was lost")
+
+
+def test_payload_views_and_detach(tmp_path):
+    path = tmp_path / "c.mcap"
+    write_circle_recording(path, duration_s=5.0)
+    raw = Recording(path).read_raw()
+    td = raw["/gps/quality"]
+    assert td.blob.base is not None and len(td) == len(td.payloads)
+    payloads = list(td.payloads)
+    td.detach()
+    assert td.blob.flags.owndata and td.payloads_at(np.arange(len(td))) == payloads

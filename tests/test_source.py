@@ -58,3 +58,27 @@ def test_a_corrupt_fixed_layout_record_is_reported_and_the_rest_replayed(tmp_pat
     assert np.array_equal(imu["stamp_ns"], stamps)
     np.testing.assert_array_equal(imu["accel_mps2"][:, 2], -9.8 + np.arange(50))
     assert [d.reason for d in rec.damage] == ["1 undecodable messages on /imu"]
+
+
+def test_undecodable_message_records_are_counted_per_topic(tmp_path):
+    """Variable-size records that do not decode are left out and counted once per topic; the
+    others of the topic are decoded (the direct decoders) exactly as written."""
+    from recorders import messages as m
+    from recorders.mcap_io import RecordingWriter
+
+    path = tmp_path / "bad_events.mcap"
+    t0 = 1_700_000_000_000_000_000
+    with RecordingWriter(path) as w:
+        for k in range(10):
+            w.write("/truth/events", m.TextEvent(t0 + k, "INFO", f"event {k}"))
+            w.write("/imu", m.Imu(t0 + k, (0.0, 0.0, 9.8), (0.0, 0.0, 0.0)))
+            if k in (3, 7):
+                cid, _, fid = w._channel("/truth/events", m.TextEvent, None)
+                good = cdr.encode(m.TextEvent(t0 + k, "INFO", "lost"), fid)
+                w._add(cid, t0 + k, t0 + k, good[:-5] + b"\xff" + good[-4:])  # not UTF-8
+    rec = open_recording(path)
+    block = load(rec)
+    assert block.messages.nonempty("/truth/events") and not rec.damage
+    events = block.messages["/truth/events"]
+    assert [e.text for e in events] == [f"event {k}" for k in range(10)]
+    assert [d.reason for d in rec.damage] == ["2 undecodable messages on /truth/events"]
