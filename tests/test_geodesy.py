@@ -60,3 +60,19 @@ def test_frames_orthonormal_and_consistent():
     assert np.degrees(geo.elevation_azimuth(up, ref)[0]) == pytest.approx(90.0)
     ne = geo.enu_to_ecef([1000.0, 1000.0, 0.0], ref)
     assert np.degrees(geo.elevation_azimuth(ne, ref)[1]) == pytest.approx(45.0)
+
+
+
+def test_rotation_broadcasts():
+    """ECEF->ENU matrices broadcast latitude against longitude; each equals the scalar one."""
+    lon = np.linspace(-3.0, 3.0, 5)
+    rot = geo.rot_ecef_to_enu(0.3, lon)
+    assert rot.shape == (5, 3, 3) and geo.rot_ecef_to_enu(0.3, 1.0).shape == (3, 3)
+    np.testing.assert_array_equal(rot[2], geo.rot_ecef_to_enu(0.3, lon[2]))
+    lat = np.linspace(-1.5, 1.5, 4)[:, None]
+    grid = geo.rot_ecef_to_enu(lat, lon)
+    assert grid.shape == (4, 5, 3, 3)
+    np.testing.assert_allclose(grid @ np.swapaxes(grid, -1, -2), np.broadcast_to(np.eye(3),
+                                                                                 grid.shape),
+                               atol=1e-15)
+    np.testing.assert_array_equal(grid[1, 3], geo.rot_ecef_to_enu(lat[1, 0], lon[3]))

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from estimators.gnss import geodesy, pvt, raw_sim
-from estimators.gnss.time import C_MPS, gps_to_utc_ns
+from estimators.gnss.time import C_MPS, F_L1_HZ, gps_to_utc_ns
 from recorders.rinex import read_ephemeris_json
 
 DATASET = Path(__file__).resolve().parents[1] / "datasets" / "gps_ephemeris.json"
@@ -177,3 +177,64 @@ def test_observations_for_many_epochs_equal_one_by_one(nav, sim):
         np.testing.assert_array_equal(b.doppler_hz, one.doppler_hz)
     sol = pvt.SppEstimator(pvt.PvtConfig()).step(batch[3])
     assert sol.valid
+
+
+def test_compiled_models_equal_the_vectorised_ones():
+    """The scalar models of the compiled solver kernel = the numpy models of geodesy and
+    atmosphere (troposphere, Klobuchar on L1 and L5, geodetic conversion)."""
+    from estimators.gnss import _pvt_kernel as kern
+    from estimators.gnss import atmosphere as atm
+    from estimators.gnss.time import F_L5_HZ
+
+    rng = np.random.default_rng(8)
+    alpha = np.array([0.1118e-07, -0.7451e-08, -0.5961e-07, 0.1192e-06])
+    beta = np.array([0.1167e+06, -0.2294e+06, -0.1311e+06, 0.1049e+07])
+    coef = np.empty(6)
+    for _ in range(200):
+        lat, lon = rng.uniform(-np.pi / 2, np.pi / 2), rng.uniform(-np.pi, np.pi)
+        h = rng.uniform(-700.0, 1.2e4)
+        pos = geodesy.geodetic_to_ecef(lat, lon, h)
+        np.testing.assert_allclose(kern.geodetic(*pos), geodesy.ecef_to_geodetic(pos),
+                                   rtol=0, atol=1e-7)
+        el = rng.uniform(-0.2, np.pi / 2, 6)
+        az = rng.uniform(0.0, 2 * np.pi, 6)
+        ok, zhd, zwd = kern.tropo_site(lat, h, 0.5, coef)
+        slant = [kern.tropo_slant(e, h, zhd, zwd, coef) if ok else 0.0 for e in el]
+        np.testing.assert_allclose(slant, atm.tropo_delay_m(lat, h, el), rtol=1e-13, atol=1e-15)
+        tow = rng.uniform(0.0, 604800.0)
+        for f in (F_L1_HZ, F_L5_HZ):
+            iono = [kern.klobuchar_m(lat, lon, e, a, tow, alpha, beta, f)
+                    for e, a in zip(np.abs(el), az, strict=True)]
+            np.testing.assert_allclose(iono, atm.klobuchar_delay_m(lat, lon, np.abs(el), az, tow,
+                                                                   alpha, beta, f),
+                                       rtol=1e-12)
+    # the Niell table's latitudes and ends, both hemispheres, the height limits
+    el = np.array([-0.1, 0.0, np.radians(0.5), np.radians(1.0), 0.3, 1.2, np.pi / 2])
+    for lat in np.radians([0.0, 10.0, 15.0, 30.0, 37.5, 45.0, 60.0, 75.0, 80.0, 90.0]):
+        for sign in (1.0, -1.0):
+            for h in (-600.0, -500.0, -100.0, 0.0, 2500.0, 9999.0, 1e4, 4e4):
+                ok, zhd, zwd = kern.tropo_site(sign * lat, h, 0.6, coef)
+                slant = [kern.tropo_slant(e, h, zhd, zwd, coef) if ok else 0.0 for e in el]
+                np.testing.assert_allclose(slant, atm.tropo_delay_m(sign * lat, h, el, 0.6),
+                                           rtol=1e-13, atol=1e-15)
+
+
+def test_degenerate_inputs_give_invalid_solutions(nav, sim):
+    """Singular geometry, a start far from the Earth, no finite measurement."""
+    pos, _, eps = sim
+    obs = _obs(nav, eps[0])
+    same = pvt.GnssObservations(
+        rx_tow_s=obs.rx_tow_s, prn=obs.prn, sat_pos_ecef_m=np.tile(obs.sat_pos_ecef_m[0],
+                                                                   (len(obs.prn), 1)),
+        sat_clock_s=obs.sat_clock_s, pseudorange_m=obs.pseudorange_m, rx_week=obs.rx_week)
+    bad = pvt.solve_pvt(same, pvt.PvtConfig(elevation_mask_deg=0.0))
+    assert not bad.valid and "no convergence" in bad.message and not bad.used.any()
+    # from 100 km off the Earth's centre: no atmosphere until near the Earth, same fix
+    far = pvt.solve_pvt(obs, pvt.PvtConfig(), initial_pos_ecef_m=np.array([1e5, 0.0, 0.0]))
+    near = pvt.solve_pvt(obs, pvt.PvtConfig())
+    assert far.valid and np.linalg.norm(far.pos_ecef_m - near.pos_ecef_m) < 1e-6
+    nan_obs = pvt.GnssObservations(
+        rx_tow_s=obs.rx_tow_s, prn=obs.prn, sat_pos_ecef_m=obs.sat_pos_ecef_m,
+        sat_clock_s=obs.sat_clock_s, pseudorange_m=np.full(len(obs.prn), np.nan))
+    assert pvt.solve_pvt(nan_obs).message == "no usable measurement"
+    assert not pvt.solve_pvt(nan_obs, initial_pos_ecef_m=pos[0]).valid

@@ -132,3 +132,10 @@ def tropo_delay_m(lat_rad, height_m, el_rad, relative_humidity=0.5, day_of_year=
     h = np.asarray(height_m, dtype=np.float64)
     ok = (np.asarray(el_rad) > 0.0) & (h > -500.0) & (h < 1e4)
     return np.where(ok, zhd * m_hyd + zwd * m_wet, 0.0)
+
+
+# Niell annual-mean hydrostatic and wet coefficient rows (a, b, c, a_w, b_w, c_w) and their
+# slopes between the tabulated latitudes (np.interp's rule), for the scalar evaluation of the
+# compiled SPP kernel (estimators.gnss._pvt_kernel)
+_NMF_ROWS = np.vstack([_NMF_HYD_AVG, _NMF_WET])
+_NMF_SLOPES = np.diff(_NMF_ROWS, axis=1) / np.diff(_NMF_LAT_DEG)

@@ -63,13 +63,17 @@ def rot_ecef_to_enu(lat_rad, lon_rad):
     lon = np.asarray(lon_rad, dtype=np.float64)
     sl, cl = np.sin(lat), np.cos(lat)
     so, co = np.sin(lon), np.cos(lon)
-    zero = np.zeros_like(sl * so)
-    rows = [
-        [-so + zero, co + zero, zero],
-        [-sl * co, -sl * so, cl + zero],
-        [cl * co, cl * so, sl + zero],
-    ]
-    return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
+    rot = np.empty(np.broadcast_shapes(lat.shape, lon.shape) + (3, 3))
+    rot[..., 0, 0] = -so
+    rot[..., 0, 1] = co
+    rot[..., 0, 2] = 0.0
+    rot[..., 1, 0] = -sl * co
+    rot[..., 1, 1] = -sl * so
+    rot[..., 1, 2] = cl
+    rot[..., 2, 0] = cl * co
+    rot[..., 2, 1] = cl * so
+    rot[..., 2, 2] = sl
+    return rot
 
 
 def rot_ecef_to_ned(lat_rad, lon_rad):

@@ -16,6 +16,10 @@ Measurement models (metres, ECEF, reception frame; b = receiver clock in m, dt_s
 ``-lambda*doppler = u.(v_s - v_u) + c*drift_u - c*drift_s + e`` (u = unit vector user->sat,
 Doppler positive when approaching). Inputs are a :class:`GnssObservations`; satellite states may
 come from any constellation's orbit code, :func:`observations_from_ephemerides` does it for GPS.
+
+The per-epoch loops (Gauss-Newton, elevation mask, exclusions, Doppler WLS) run over all
+satellites of the epoch in the compiled kernel :mod:`estimators.gnss._pvt_kernel` (numba);
+the satellite states of many epochs are evaluated at once by :func:`observations_for_epochs`.
 """
 
 from __future__ import annotations
@@ -26,15 +30,10 @@ from functools import lru_cache
 import numpy as np
 from scipy.stats import chi2 as _chi2
 
-from estimators.gnss.atmosphere import klobuchar_delay_m, tropo_delay_m
-from estimators.gnss.geodesy import (
-    ecef_to_geodetic,
-    geodetic_to_ecef,
-    rot_ecef_to_enu,
-)
+from estimators.gnss import _pvt_kernel as _kernel
+from estimators.gnss.geodesy import ecef_to_geodetic, geodetic_to_ecef
 from estimators.gnss.orbit import (
     EphemerisTable,
-    sagnac_rotate,
     satellite_state,
     select_index_table,
     transmit_time,
@@ -42,7 +41,6 @@ from estimators.gnss.orbit import (
 from estimators.gnss.time import C_MPS, F_L1_HZ
 
 BARO_MODES = ("none", "pseudorange", "fixed_height")
-_MIN_VALID_RADIUS_M = 6.0e6  # below this the estimate is not yet a position near the Earth
 
 
 def pseudorange_sigma_m(cn0_dbhz, sigma_ref_m: float = 3.0, cn0_ref_dbhz: float = 45.0):
@@ -265,51 +263,10 @@ def _initial_position(obs: GnssObservations, mask: np.ndarray, height_m: float) 
     return geodetic_to_ecef(lat, lon, height_m)
 
 
-
 @lru_cache(maxsize=256)
 def _chi2_threshold(pfa: float, dof: int) -> float:
     """χ² test threshold for false-alarm probability ``pfa`` (one scipy call per (pfa, dof))."""
     return float(_chi2.ppf(1 - pfa, dof))
-
-class _Geometry:
-    """Per-iteration linearisation for the pseudorange solution."""
-
-    def __init__(self, obs, cfg, x, clocks, systems, idx):
-        self.idx = idx
-        sat = obs.sat_pos_ecef_m[idx]
-        tau = np.linalg.norm(sat - x, axis=1) / C_MPS
-        sat = sagnac_rotate(sat, tau)
-        d = sat - x
-        rng = np.linalg.norm(d, axis=1)
-        self.u = d / rng[:, None]
-        self.sat = sat
-        self.tau = tau
-        radius = np.linalg.norm(x)
-        self.position_ok = radius > _MIN_VALID_RADIUS_M
-        corr = np.zeros(idx.size)
-        if self.position_ok:
-            lat, lon, h = ecef_to_geodetic(x)
-            rot = rot_ecef_to_enu(lat, lon)
-            enu = self.u @ rot.T
-            self.el = np.arcsin(np.clip(enu[:, 2], -1, 1))
-            self.az = np.mod(np.arctan2(enu[:, 0], enu[:, 1]), 2 * np.pi)
-            if cfg.apply_troposphere:
-                corr += tropo_delay_m(lat, h, self.el, cfg.relative_humidity)
-            if cfg.apply_ionosphere and obs.iono_alpha is not None and obs.iono_beta is not None:
-                corr += klobuchar_delay_m(lat, lon, self.el, self.az, obs.rx_tow_s,
-                                          obs.iono_alpha, obs.iono_beta, obs.freq_hz[idx])
-        else:
-            self.el = np.full(idx.size, np.nan)
-            self.az = np.full(idx.size, np.nan)
-        sys_of = obs.system[idx]
-        clock_m = np.array([clocks[systems.index(s)] for s in sys_of])
-        predicted = rng + clock_m - C_MPS * obs.sat_clock_s[idx] + corr
-        self.residual = obs.pseudorange_m[idx] - predicted
-        h_mat = np.zeros((idx.size, 3 + len(systems)))
-        h_mat[:, :3] = -self.u
-        for k, s in enumerate(systems):
-            h_mat[sys_of == s, 3 + k] = 1.0
-        self.h = h_mat
 
 
 def _weights(obs, cfg, idx):
@@ -320,151 +277,15 @@ def _weights(obs, cfg, idx):
     return sig
 
 
-def _solve_once(obs, cfg, idx, x0, clocks0, systems):
-    """Gauss-Newton iterations on the measurement subset ``idx``. Returns a dict or None."""
-    mode = cfg.baro_mode
-    use_baro = mode != "none" and obs.baro_height_m is not None
-    x = x0.copy()
-    clocks = list(clocks0)
-    sig = _weights(obs, cfg, idx)
-    n_iter = 0
-    converged = False
-    while n_iter < cfg.max_iterations:
-        n_iter += 1
-        geo = _Geometry(obs, cfg, x, clocks, systems, idx)
-        h_mat, resid, sig_all = geo.h, geo.residual, sig
-        is_baro = np.zeros(idx.size, bool)
-        if use_baro and mode == "pseudorange" and geo.position_ok:
-            lat, lon, _ = ecef_to_geodetic(x)
-            r_meas = np.linalg.norm(geodetic_to_ecef(lat, lon, obs.baro_height_m))
-            row = np.zeros((1, h_mat.shape[1]))
-            row[0, :3] = x / np.linalg.norm(x)
-            h_mat = np.vstack([h_mat, row])
-            resid = np.append(resid, r_meas - np.linalg.norm(x))
-            sig_all = np.append(sig, cfg.sigma_baro_m)
-            is_baro = np.append(is_baro, True)
-        fixed = use_baro and mode == "fixed_height" and geo.position_ok
-        if fixed:
-            lat, lon, _ = ecef_to_geodetic(x)
-            rot = rot_ecef_to_enu(lat, lon)  # rows e, n, u in ECEF
-            h_use = np.hstack([h_mat[:, :3] @ rot[:2].T, h_mat[:, 3:]])
-        else:
-            h_use = h_mat
-        if h_use.shape[0] < h_use.shape[1]:
-            return None
-        w = 1.0 / sig_all**2
-        normal = h_use.T @ (h_use * w[:, None])
-        try:
-            cov = np.linalg.inv(normal)
-        except np.linalg.LinAlgError:
-            return None
-        if not np.all(np.isfinite(cov)) or np.linalg.cond(normal) > 1e14:
-            return None
-        dx = cov @ (h_use.T @ (w * resid))
-        if fixed:
-            x = x + rot[:2].T @ dx[:2]
-            lat, lon, _ = ecef_to_geodetic(x)
-            x = geodetic_to_ecef(lat, lon, obs.baro_height_m)
-            clocks = [c + d for c, d in zip(clocks, dx[2:], strict=True)]
-            step = np.linalg.norm(dx[:2])
-        else:
-            x = x + dx[:3]
-            clocks = [c + d for c, d in zip(clocks, dx[3:], strict=True)]
-            step = np.linalg.norm(dx[:3])
-        if step < cfg.convergence_m and geo.position_ok:
-            converged = True
-            break
-    if not converged:
-        return None
-    # final linearisation at the solution for residuals, DOPs and the test
-    geo = _Geometry(obs, cfg, x, clocks, systems, idx)
-    h_mat, resid, sig_all = geo.h, geo.residual, sig
-    is_baro = np.zeros(idx.size, bool)
-    if use_baro and mode == "pseudorange":
-        lat, lon, _ = ecef_to_geodetic(x)
-        row = np.zeros((1, h_mat.shape[1]))
-        row[0, :3] = x / np.linalg.norm(x)
-        h_mat = np.vstack([h_mat, row])
-        r_meas = np.linalg.norm(geodetic_to_ecef(lat, lon, obs.baro_height_m))
-        resid = np.append(resid, r_meas - np.linalg.norm(x))
-        sig_all = np.append(sig, cfg.sigma_baro_m)
-        is_baro = np.append(is_baro, True)
-    lat, lon, hgt = ecef_to_geodetic(x)
-    rot = rot_ecef_to_enu(lat, lon)
-    fixed = use_baro and mode == "fixed_height"
-    if fixed:
-        h_use = np.hstack([h_mat[:, :3] @ rot[:2].T, h_mat[:, 3:]])
-        n_pos = 2
-    else:
-        h_use = h_mat
-        n_pos = 3
-    w = 1.0 / sig_all**2
-    cov = np.linalg.inv(h_use.T @ (h_use * w[:, None]))
-    # residual covariance and normalised residuals (w-test)
-    qv = sig_all**2 - np.einsum("ij,jk,ik->i", h_use, cov, h_use)
-    norm_res = resid / np.sqrt(np.maximum(qv, 1e-12 * sig_all**2))
-    chi2 = float(np.sum(w * resid**2))
-    dof = h_use.shape[0] - h_use.shape[1]
-    # DOPs: unit weights for GNSS rows, (sigma_pr/sigma_baro)^2 for the baro row
-    w_rel = np.where(is_baro, (cfg.sigma_pseudorange_m / cfg.sigma_baro_m) ** 2, 1.0)
-    q = np.linalg.inv(h_use.T @ (h_use * w_rel[:, None]))
-    if fixed:
-        q_enu = np.zeros((3, 3))
-        q_enu[:2, :2] = q[:2, :2]
-        cov_enu = np.zeros((3, 3))
-        cov_enu[:2, :2] = cov[:2, :2]
-    else:
-        q_enu = rot @ q[:3, :3] @ rot.T
-        cov_enu = rot @ cov[:3, :3] @ rot.T
-    tdop = float(np.sqrt(q[n_pos, n_pos]))
-    dop = Dop(
-        gdop=float(np.sqrt(np.trace(q_enu) + np.trace(q[n_pos:, n_pos:]))),
-        pdop=float(np.sqrt(np.trace(q_enu))),
-        hdop=float(np.sqrt(q_enu[0, 0] + q_enu[1, 1])),
-        vdop=float(np.sqrt(q_enu[2, 2])),
-        tdop=tdop,
-    )
-    n_gnss = idx.size
-    return dict(x=x, clocks=clocks, lat=lat, lon=lon, hgt=hgt, rot=rot, geo=geo,
-                resid=resid[:n_gnss], norm_res=norm_res[:n_gnss], sig=sig, chi2=chi2, dof=dof,
-                dop=dop, cov_enu=cov_enu, iterations=n_iter)
+_BARO_CODE = {"none": 0, "pseudorange": 1, "fixed_height": 2}
+_NO_IONO = np.zeros(4)
+_NO_N, _NO_N3 = np.zeros(0), np.zeros((0, 3))
 
 
-def _velocity(obs, cfg, idx, geo):
-    """Doppler WLS for velocity + drift with chi2 exclusion; returns (v, drift, used, res, chi2,
-    dof) or None."""
-    if obs.doppler_hz is None or obs.sat_vel_ecef_mps is None:
-        return None
-    dop = obs.doppler_hz[idx]
-    ok = np.isfinite(dop)
-    if np.count_nonzero(ok) < 4:
-        return None
-    sat_vel = sagnac_rotate(obs.sat_vel_ecef_mps[idx], geo.tau)
-    lam = C_MPS / obs.freq_hz[idx]
-    sat_drift = (np.zeros(idx.size) if obs.sat_clock_drift_sps is None
-                 else obs.sat_clock_drift_sps[idx])
-    y = -lam * dop - np.sum(geo.u * sat_vel, axis=1) + C_MPS * sat_drift
-    h_mat = np.hstack([-geo.u, np.ones((idx.size, 1))])
-    if cfg.cn0_weighting:
-        sig = lam * pseudorange_sigma_m(obs.cn0_dbhz[idx], cfg.sigma_doppler_hz, cfg.cn0_ref_dbhz)
-    else:
-        sig = lam * cfg.sigma_doppler_hz
-    sig = np.broadcast_to(sig, (idx.size,))
-    used = ok.copy()
-    for _ in range(cfg.max_exclusions + 1):
-        hu, yu, wu = h_mat[used], y[used], 1.0 / sig[used] ** 2
-        cov = np.linalg.inv(hu.T @ (hu * wu[:, None]))
-        sol = cov @ (hu.T @ (wu * yu))
-        res = y - h_mat @ sol
-        chi2 = float(np.sum(wu * res[used] ** 2))
-        dof = int(np.count_nonzero(used)) - 4
-        if not cfg.fault_exclusion or dof < 2 or chi2 <= _chi2_threshold(cfg.chi2_pfa, dof):
-            break
-        qv = sig[used] ** 2 - np.einsum("ij,jk,ik->i", hu, cov, hu)
-        worst = np.flatnonzero(used)[np.argmax(np.abs(res[used]) / np.sqrt(np.maximum(qv, 1e-12)))]
-        used[worst] = False
-    res = np.where(used, res, np.nan)
-    return sol[:3], float(sol[3]), used, res, chi2, dof
+@lru_cache(maxsize=64)
+def _chi2_table(pfa: float, size: int) -> np.ndarray:
+    """χ² thresholds indexed by the degrees of freedom (NaN at 0) for dof < ``size``."""
+    return np.array([np.nan] + [_chi2_threshold(pfa, d) for d in range(1, max(size, 2))])
 
 
 def solve_pvt(obs: GnssObservations, config: PvtConfig | None = None,
@@ -475,100 +296,93 @@ def solve_pvt(obs: GnssObservations, config: PvtConfig | None = None,
     satellite direction); elevation mask and atmospheric corrections once the estimate is near
     the Earth; chi-square test of the weighted residuals (Pfa ``chi2_pfa``); if it fails and two
     or more redundant measurements remain, the largest normalised residual is excluded and the
-    solution recomputed, up to ``max_exclusions`` times.
+    solution recomputed, up to ``max_exclusions`` times. The per-epoch loops run in the compiled
+    kernel :func:`estimators.gnss._pvt_kernel.solve_pvt_epoch`.
     """
     cfg = config or PvtConfig()
     mode = cfg.baro_mode
     n = len(obs.prn)
-    finite = np.isfinite(obs.pseudorange_m) & np.all(np.isfinite(obs.sat_pos_ecef_m), axis=1)
+    sat = obs.sat_pos_ecef_m
+    finite = np.isfinite(obs.pseudorange_m) & np.isfinite(sat).all(axis=1)
     if mode == "fixed_height" and obs.baro_height_m is None:
         return _invalid(obs, mode, "fixed_height mode needs baro_height_m")
     h0 = obs.baro_height_m if obs.baro_height_m is not None else 0.0
-    if initial_pos_ecef_m is not None and np.all(np.isfinite(initial_pos_ecef_m)):
-        x0 = np.asarray(initial_pos_ecef_m, dtype=np.float64)
-    elif np.any(finite):
+    if initial_pos_ecef_m is not None and np.isfinite(initial_pos_ecef_m).all():
+        x0 = np.array(initial_pos_ecef_m, dtype=np.float64).reshape(3)
+    elif finite.any():
         x0 = _initial_position(obs, finite, h0)
     else:
         return _invalid(obs, mode, "no usable measurement")
-    # elevation mask from the initial position when it is trustworthy, else from a first fix
-    active = finite.copy()
-    systems = sorted(str(s) for s in set(obs.system[active]))
-    clocks0 = [float((initial_clock_m or {}).get(s, 0.0)) for s in systems]
-    mask_rad = np.radians(cfg.elevation_mask_deg)
-    for _ in range(2):
-        idx = np.flatnonzero(active)
-        res = _solve_once(obs, cfg, idx, x0, clocks0, systems)
-        if res is None:
-            return _invalid(obs, mode, "no convergence or too few measurements")
-        keep = res["geo"].el >= mask_rad
-        if np.all(keep):
-            break
-        active[idx[~keep]] = False
-        prev_systems, systems = systems, sorted(str(s) for s in set(obs.system[active]))
-        clocks0 = [res["clocks"][prev_systems.index(s)] for s in systems]
-        x0 = res["x"]
+    # system codes in sorted name order (one receiver clock each)
+    names = np.unique(obs.system[finite]).tolist()
+    if len(names) == 1:
+        code = np.zeros(n, np.int64)
     else:
-        idx = np.flatnonzero(active)
-        res = _solve_once(obs, cfg, idx, x0, clocks0, systems)
-        if res is None:
-            return _invalid(obs, mode, "too few measurements above the elevation mask")
-    excluded = []
-    threshold = _chi2_threshold(cfg.chi2_pfa, res["dof"]) if res["dof"] > 0 else np.nan
-    while (cfg.fault_exclusion and res["dof"] >= 2 and res["chi2"] > threshold
-           and len(excluded) < cfg.max_exclusions):
-        idx = np.flatnonzero(active)
-        worst = idx[int(np.argmax(np.abs(res["norm_res"])))]
-        trial = active.copy()
-        trial[worst] = False
-        t_systems = sorted(str(s) for s in set(obs.system[trial]))
-        t_clocks = [res["clocks"][systems.index(s)] for s in t_systems]
-        new = _solve_once(obs, cfg, np.flatnonzero(trial), res["x"], t_clocks, t_systems)
-        if new is None:
-            break
-        excluded.append((str(obs.system[worst]), int(obs.prn[worst])))
-        active, systems, res = trial, t_systems, new
-        threshold = _chi2_threshold(cfg.chi2_pfa, res["dof"]) if res["dof"] > 0 else np.nan
-    idx = np.flatnonzero(active)
-    full = np.full(n, np.nan)
-    residual, norm_res, sigma = full.copy(), full.copy(), full.copy()
-    residual[idx] = res["resid"]
-    norm_res[idx] = res["norm_res"]
-    sigma[idx] = res["sig"]
-    el = full.copy()
-    az = full.copy()
-    geo_all = res["geo"]
-    # elevation/azimuth of every measurement seen from the solution (for sky plots)
-    if np.any(finite):
-        all_idx = np.flatnonzero(finite)
-        sat = sagnac_rotate(obs.sat_pos_ecef_m[all_idx],
-                            np.linalg.norm(obs.sat_pos_ecef_m[all_idx] - res["x"], axis=1) / C_MPS)
-        d = sat - res["x"]
-        enu = (d / np.linalg.norm(d, axis=1)[:, None]) @ res["rot"].T
-        el[all_idx] = np.arcsin(np.clip(enu[:, 2], -1, 1))
-        az[all_idx] = np.mod(np.arctan2(enu[:, 0], enu[:, 1]), 2 * np.pi)
-    vel = _velocity(obs, cfg, idx, geo_all)
+        code = np.maximum(np.searchsorted(np.array(names), obs.system), 0).astype(np.int64)
+        code = np.minimum(code, len(names) - 1)
+    init_clk = initial_clock_m or {}
+    clocks0 = np.array([float(init_clk.get(s, 0.0)) for s in names], np.float64)
+    use_baro = mode != "none" and obs.baro_height_m is not None
+    iono = cfg.apply_ionosphere and obs.iono_alpha is not None and obs.iono_beta is not None
+    with_doppler = obs.doppler_hz is not None and obs.sat_vel_ecef_mps is not None
+    lam = C_MPS / obs.freq_hz
+    if with_doppler:
+        dop_all = np.asarray(obs.doppler_hz, np.float64)
+        vel_all = np.ascontiguousarray(obs.sat_vel_ecef_mps, np.float64)
+        drift_all = (np.zeros(n) if obs.sat_clock_drift_sps is None
+                     else np.asarray(obs.sat_clock_drift_sps, np.float64))
+        if cfg.cn0_weighting:
+            sig_dop = lam * pseudorange_sigma_m(obs.cn0_dbhz, cfg.sigma_doppler_hz,
+                                                cfg.cn0_ref_dbhz)
+        else:
+            sig_dop = np.broadcast_to(lam * cfg.sigma_doppler_hz, (n,)).copy()
+    else:
+        dop_all, vel_all, drift_all, sig_dop = _NO_N, _NO_N3, _NO_N, _NO_N
+    out = _kernel.solve_pvt_epoch(
+        np.ascontiguousarray(sat), np.ascontiguousarray(obs.pseudorange_m), C_MPS * obs.sat_clock_s,
+        _weights(obs, cfg, np.arange(n)), code, len(names), finite, x0, clocks0,
+        bool(cfg.apply_troposphere), float(cfg.relative_humidity), bool(iono),
+        np.asarray(obs.iono_alpha, np.float64) if iono else _NO_IONO,
+        np.asarray(obs.iono_beta, np.float64) if iono else _NO_IONO, float(obs.rx_tow_s),
+        np.ascontiguousarray(obs.freq_hz), _BARO_CODE[mode] if use_baro else 0,
+        float(obs.baro_height_m) if use_baro else 0.0, float(cfg.sigma_baro_m),
+        float(cfg.sigma_pseudorange_m), int(cfg.max_iterations), float(cfg.convergence_m),
+        float(np.radians(cfg.elevation_mask_deg)), bool(cfg.fault_exclusion),
+        int(cfg.max_exclusions), _chi2_table(cfg.chi2_pfa, n + 2), with_doppler,
+        np.ascontiguousarray(dop_all), vel_all, np.ascontiguousarray(drift_all),
+        np.ascontiguousarray(lam), np.ascontiguousarray(sig_dop))
+    (status, active, excl, clocks, in_final, x, geo, residual, norm_res, sigma, el, az, chi2,
+     threshold, dof, n_iter, dopv, cov_enu, vel) = out
+    if status != 0:
+        return _invalid(obs, mode, "no convergence or too few measurements" if status == 1
+                        else "too few measurements above the elevation mask")
+    excluded = [(str(obs.system[i]), int(obs.prn[i])) for i in excl]
+    rot = geo[3:].reshape(3, 3)
     dop_used = np.zeros(n, bool)
     dop_res = np.full(n, np.nan)
-    if vel is not None:
-        v, drift, vused, vres, vchi2, vdof = vel
+    v_ok, v, drift, vused, vres, vchi2, vdof = vel
+    if v_ok:
+        idx = np.flatnonzero(active)
         dop_used[idx] = vused
         dop_res[idx] = vres
-        v_enu = res["rot"] @ v
+        v_enu = rot @ v
+        drift, vchi2 = float(drift), float(vchi2)
     else:
         v, drift, vchi2, vdof = np.full(3, np.nan), np.nan, np.nan, 0
         v_enu = np.full(3, np.nan)
-    dof = res["dof"]
+    chi2, dof = float(chi2), int(dof)
     return PvtSolution(
-        valid=True, pos_ecef_m=res["x"], lat_rad=float(res["lat"]), lon_rad=float(res["lon"]),
-        height_m=float(res["hgt"]),
-        clock_bias_m={str(k): float(c) for k, c in zip(systems, res["clocks"], strict=True)},
-        vel_ecef_mps=v, vel_enu_mps=v_enu, clock_drift_mps=drift, dop=res["dop"],
-        cov_pos_enu_m2=res["cov_enu"], prn=obs.prn, system=obs.system, used=active,
-        excluded=excluded, residual_m=residual, normalized_residual=norm_res, sigma_m=sigma,
-        el_rad=el, az_rad=az, chi2=res["chi2"], chi2_threshold=float(threshold), dof=dof,
-        unit_variance_factor=float(np.sqrt(res["chi2"] / dof)) if dof > 0 else np.nan,
+        valid=True, pos_ecef_m=x, lat_rad=float(geo[0]), lon_rad=float(geo[1]),
+        height_m=float(geo[2]),
+        clock_bias_m={s: float(clocks[k]) for k, s in enumerate(names) if in_final[k]},
+        vel_ecef_mps=v, vel_enu_mps=v_enu, clock_drift_mps=drift,
+        dop=Dop(*(float(d) for d in dopv)), cov_pos_enu_m2=cov_enu, prn=obs.prn,
+        system=obs.system, used=active, excluded=excluded, residual_m=residual,
+        normalized_residual=norm_res, sigma_m=sigma, el_rad=el, az_rad=az, chi2=chi2,
+        chi2_threshold=float(threshold), dof=dof,
+        unit_variance_factor=float(np.sqrt(chi2 / dof)) if dof > 0 else np.nan,
         doppler_used=dop_used, doppler_residual_mps=dop_res, velocity_chi2=vchi2,
-        velocity_dof=vdof, iterations=res["iterations"], baro_mode=mode,
+        velocity_dof=int(vdof), iterations=int(n_iter), baro_mode=mode,
         message="ok" if not excluded else f"excluded {excluded}",
     )
 

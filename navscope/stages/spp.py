@@ -140,9 +140,10 @@ def _epoch_measurements(raw, settings: SppSettings, hatch: _Hatch | None, last_l
     sysv = np.asarray(raw.system)
     gps = (sysv == ord("G")) & np.isfinite(raw.pseudorange_m)
     gps &= np.asarray(raw.cn0_dbhz) >= settings.min_cn0_dbhz
+    prn_of, signal = np.asarray(raw.prn).tolist(), raw.signal
     by_prn: dict[int, dict] = {}
-    for i in np.flatnonzero(gps):
-        by_prn.setdefault(int(raw.prn[i]), {})[raw.signal[i]] = i
+    for i in np.flatnonzero(gps).tolist():
+        by_prn.setdefault(int(prn_of[i]), {})[signal[i]] = i
     l1 = {p: s["1C"] for p, s in by_prn.items() if "1C" in s}
     dual = {}
     for p, i1 in l1.items():
@@ -152,36 +153,38 @@ def _epoch_measurements(raw, settings: SppSettings, hatch: _Hatch | None, last_l
                 break
     mode = settings.signals
     use_if = mode == "iono_free" or (mode == "auto" and len(dual) >= settings.min_satellites)
-    prns, codes, dops, cn0s, scales = [], [], [], [], []
+    pr, car_cyc = np.asarray(raw.pseudorange_m).tolist(), raw.carrier_phase_cycles
+    lock_s = np.asarray(raw.lock_time_s, np.float64).tolist()
+    prns, codes, rows, scales = [], [], [], []
     lam1 = C_MPS / F_L1_HZ
     for p in sorted(dual if use_if else l1):
         i1 = l1[p]
-        lock = float(raw.lock_time_s[i1])
+        lock = lock_s[i1]
         lock_ok = lock >= last_lock.get(p, -1.0)
         last_lock[p] = lock
         if use_if:
             _, i2, f2 = dual[p]
             g1 = F_L1_HZ**2 / (F_L1_HZ**2 - f2**2)
             g2 = f2**2 / (F_L1_HZ**2 - f2**2)
-            code = g1 * raw.pseudorange_m[i1] - g2 * raw.pseudorange_m[i2]
-            car = (g1 * raw.carrier_phase_cycles[i1] * lam1
-                   - g2 * raw.carrier_phase_cycles[i2] * (C_MPS / f2))
-            lock_ok &= float(raw.lock_time_s[i2]) >= last_lock.get((p, 2), -1.0)
-            last_lock[(p, 2)] = float(raw.lock_time_s[i2])
+            code = g1 * pr[i1] - g2 * pr[i2]
+            lock_ok &= lock_s[i2] >= last_lock.get((p, 2), -1.0)
+            last_lock[(p, 2)] = lock_s[i2]
             scale = float(np.hypot(g1, g2))
+            if hatch is not None:
+                car = (g1 * car_cyc[i1] * lam1 - g2 * car_cyc[i2] * (C_MPS / f2))
+                code = hatch((p, use_if), float(code), float(car), lock_ok)
         else:
-            code = raw.pseudorange_m[i1]
-            car = raw.carrier_phase_cycles[i1] * lam1
+            code = pr[i1]
             scale = 1.0
-        if hatch is not None:
-            code = hatch((p, use_if), float(code), float(car), lock_ok)
+            if hatch is not None:
+                code = hatch((p, use_if), float(code), float(car_cyc[i1] * lam1), lock_ok)
         prns.append(p)
         codes.append(code)
-        dops.append(raw.doppler_hz[i1])
-        cn0s.append(raw.cn0_dbhz[i1])
+        rows.append(i1)
         scales.append(scale)
-    return (np.array(prns, int), np.array(codes, float), np.array(dops, float),
-            np.array(cn0s, float), use_if, np.array(scales, float))
+    return (np.array(prns, int), np.array(codes, float),
+            np.asarray(raw.doppler_hz, float)[rows], np.asarray(raw.cn0_dbhz, float)[rows],
+            use_if, np.array(scales, float))
 
 
 def run_spp(raw_epochs, ephemerides, settings: SppSettings | None = None,
@@ -238,12 +241,13 @@ def run_spp(raw_epochs, ephemerides, settings: SppSettings | None = None,
             cn0_dbhz=cn0, iono_alpha=None if use_if else alpha,
             iono_beta=None if use_if else beta, baro_height_m=hb)))
     all_obs = observations_for_epochs(ephs, [p[3] for p in prepared], tgd_scale=1.0)
+    res_rows, sky_rows, normalized = [], [], []  # per valid epoch, grouped per satellite below
     for k, (raw, (use_if, scales, hb, _), obs) in enumerate(zip(raw_epochs, prepared, all_obs,
                                                                  strict=True)):
         mode = s.baro_mode if hb is not None else "none"
-        scale = float(np.median(scales)) if len(scales) else 1.0
         key = (mode, use_if)
         if key not in est:
+            scale = float(np.median(scales)) if len(scales) else 1.0
             est[key] = SppEstimator(cfg(mode, scale))
             prev = next((e for e in est.values() if e.last is not None), None)
             if prev is not None:
@@ -270,20 +274,37 @@ def run_spp(raw_epochs, ephemerides, settings: SppSettings | None = None,
         out.n_used[k] = sol.num_used
         out.unit_variance[k] = sol.unit_variance_factor
         t = int(raw.stamp_ns)
-        for j in range(len(obs.prn)):
-            name = f"G{int(obs.prn[j]):02d}"
-            if sol.used[j]:
-                rt, rv = out.residuals.setdefault(name, ([], []))
-                rt.append(t)
-                rv.append(float(sol.residual_m[j]))
-                if sol.dof > 0 and np.isfinite(sol.normalized_residual[j]):
-                    out.normalized.append(float(sol.normalized_residual[j]))
-            if np.isfinite(sol.el_rad[j]):
-                st, sv = out.sky.setdefault(name, ([], []))
-                st.append(t)
-                sv.append((float(np.degrees(sol.el_rad[j])), float(np.degrees(sol.az_rad[j]))))
+        used = sol.used
+        res_rows.append((t, obs.prn[used], sol.residual_m[used]))
+        if sol.dof > 0:
+            z = sol.normalized_residual[used]
+            normalized.append(z[np.isfinite(z)])
+        seen = np.isfinite(sol.el_rad)
+        sky_rows.append((t, obs.prn[seen], sol.el_rad[seen], sol.az_rad[seen]))
         for _, p in sol.excluded:
             out.exclusions.append((t, f"G{p:02d}", sol.chi2, sol.chi2_threshold))
+    out.residuals = _per_satellite(res_rows, lambda v: v[0].tolist())
+    out.sky = _per_satellite(sky_rows, lambda v: list(zip(np.degrees(v[0]).tolist(),
+                                                          np.degrees(v[1]).tolist(),
+                                                          strict=True)))
+    out.normalized = np.concatenate(normalized).tolist() if normalized else []
+    return out
+
+
+def _per_satellite(rows, values) -> dict:
+    """{"G10": (t_ns list, values(...))} from per-epoch rows (t_ns, prn array, value arrays...),
+    satellites in order of first appearance, each in epoch order."""
+    if not rows:
+        return {}
+    n = [len(r[1]) for r in rows]
+    t = np.repeat(np.array([r[0] for r in rows], np.int64), n)
+    prn = np.concatenate([r[1] for r in rows])
+    cols = [np.concatenate([r[k] for r in rows]) for k in range(2, len(rows[0]))]
+    uniq, first = np.unique(prn, return_index=True)
+    out = {}
+    for p in uniq[np.argsort(first)]:
+        sel = prn == p
+        out[f"G{int(p):02d}"] = (t[sel].tolist(), values([c[sel] for c in cols]))
     return out
 
 
