@@ -446,19 +446,22 @@ def estimate(block: Block, s: AttitudeSettings) -> AttitudeEstimate:
         kwargs.update(reference_field_T=total_syn, reference_dip_deg=dip_syn,
                       declination_deg=0.0)
     settings = make(**kwargs)
-    with ThreadPoolExecutor(1) as pool:  # the compiled filter releases the GIL: 2 cores
-        sg_future = None
+    # the compiled filters release the GIL: the single-gyro filter and the peers run beside
+    # the main filter (2 cores)
+    with ThreadPoolExecutor(2) as pool:
+        sg_future = peers_future = None
         if s.single_gyro and has_mag:
             g1 = gyro.copy()
             g1[:, :2] = 0.0
             sg_future = pool.submit(af.run_attitude_filter, t_s, g1, accel, mag_in,
                                     make(**{**kwargs, "single_gyro": True}))
-        peers = {}
         if s.peers and has_mag:
-            peers = {"fusion": run_fusion(t_s, gyro, accel, mag_cal, gravity),
-                     "vqf": run_vqf(t_s, gyro, accel, mag_cal)}
+            peers_future = pool.submit(lambda: {
+                "fusion": run_fusion(t_s, gyro, accel, mag_cal, gravity),
+                "vqf": run_vqf(t_s, gyro, accel, mag_cal)})
         res = af.run_attitude_filter(t_s, gyro, accel, mag_in, settings)
         sg = sg_future.result() if sg_future is not None else None
+        peers = peers_future.result() if peers_future is not None else {}
     th = s.easr_threshold_deg
     heading, quats = {}, {}
     quats["filter"] = res.quat_wxyz
