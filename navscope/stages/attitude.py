@@ -79,6 +79,9 @@ class AttitudeSettings:
     vehicle_calibration_turn_deg: float = field(default=85.0, metadata={
         "doc": "vehicle: heading change the calibration window must cover (a street corner; hard "
                "iron only below calibration_turn_deg, where the soft iron is unobservable)"})
+    vehicle_calibration_settle_s: float = field(default=10.0, metadata={
+        "doc": "vehicle: the calibration window goes on this long after the corner (s), so that "
+               "the new heading is sampled too"})
     calibration_max_s: float = field(default=300.0, metadata={
         "doc": "longest calibration window searched from the start (s)"})
     calibration_min_s: float = field(default=20.0, metadata={
@@ -285,7 +288,10 @@ def calibrate_mag(t_s, gyro, accel, mag, ref: Reference, s: AttitudeSettings,
     if not covered.size:
         return MagCalibration(note=f"no {turn_deg:.0f}° turn within "
                                    f"{s.calibration_max_s:.0f} s: magnetometer not calibrated")
-    k_end = max(int(covered[0]) + 1, int(np.searchsorted(t_s, t_s[0] + s.calibration_min_s)))
+    k_first = int(covered[0]) + 1
+    if mode == "vehicle":  # keep driving after the corner: both headings well sampled
+        k_first = int(np.searchsorted(t_s, t_s[k_first - 1] + s.vehicle_calibration_settle_s))
+    k_end = max(k_first, int(np.searchsorted(t_s, t_s[0] + s.calibration_min_s)))
     k_end = min(k_end, end)
     soft = s.soft_iron and np.degrees(span[k_end - 1]) >= s.calibration_turn_deg
     ok = np.isfinite(mag[:k_end]).all(axis=1)
