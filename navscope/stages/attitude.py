@@ -389,6 +389,20 @@ def _yaw_rotate(q_wxyz, angle_rad):
 # the estimate
 # ---------------------------------------------------------------------------------------------
 @dataclass
+class SingleGyroSummary:
+    """What is kept of the single-gyro run (its full result would double the stage's memory)."""
+
+    quat_wxyz: np.ndarray  # (N, 4) body FRD -> NED
+    heading_deg: np.ndarray  # (N,) filter heading, deg
+    init_index: int
+    static_gyro_bias_frd_radps: np.ndarray  # (3,)
+
+    @classmethod
+    def of(cls, r: af.AttitudeResult) -> SingleGyroSummary:
+        return cls(r.quat_wxyz.copy(), r.heading_deg, r.init_index, r.static_gyro_bias_frd_radps)
+
+
+@dataclass
 class AttitudeEstimate:
     """Everything the stage computed (also what the benchmarks score)."""
 
@@ -402,7 +416,7 @@ class AttitudeEstimate:
     settings: af.Settings
     heading_deg: dict  # source -> (N,) device heading deg [-180, 180), NaN before init
     quat_wxyz: dict  # source -> (N, 4) body FRD -> NED (where the source has an attitude)
-    single_gyro_result: af.AttitudeResult | None = None
+    single_gyro_result: SingleGyroSummary | None = None
     notes: list = field(default_factory=list)
 
 
@@ -466,8 +480,9 @@ def estimate(block: Block, s: AttitudeSettings) -> AttitudeEstimate:
                 "fusion": run_fusion(t_s, gyro, accel, mag_cal, gravity),
                 "vqf": run_vqf(t_s, gyro, accel, mag_cal)})
         res = af.run_attitude_filter(t_s, gyro, accel, mag_in, settings)
-        sg = sg_future.result() if sg_future is not None else None
+        sg = SingleGyroSummary.of(sg_future.result()) if sg_future is not None else None
         peers = peers_future.result() if peers_future is not None else {}
+        sg_future = peers_future = None  # a finished future holds its result
     th = s.easr_threshold_deg
     heading, quats = {}, {}
     quats["filter"] = res.quat_wxyz
