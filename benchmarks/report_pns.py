@@ -24,7 +24,10 @@ the estimators never do. Nothing is tuned to the output.
 (``datasets/pns_speed_prior.json``): whole-walk GPS calibrations (the stage's own reliable epochs,
 method 1 without prior) of pocket walks of walkers A and B on seeds ``PRIOR_SEEDS`` — never the
 evaluation seeds of the report or the tests (1–10) — their coefficient mean and covariance and
-the residual speed noise.
+the residual speed noise; and the same for the trunk placement (``placements.trunk``): the
+pocket-walk storyline on the same seeds and walkers with the device in the hand (odd seeds) or at
+the ear (even seeds) for the whole walk (``placement.kind=handheld``,
+``placement.handheld_moves=0``), never the evaluation seeds (handheld-walk 0–10).
 """
 
 from __future__ import annotations
@@ -356,7 +359,45 @@ def section_collinearity(w, seeds):
                       f"{sv[2] / sv[0]:.4f} | {np.round(model.coefficients, 3)} |")
 
 
+def trunk_walk_sets(seed: int, walker: str) -> tuple[str, ...]:
+    """Simulator settings of a trunk-placement calibration walk: the pocket-walk storyline (pace
+    changes, stops) with the device in the hand (odd seeds) or at the ear (even seeds) for the
+    whole walk (hand-held placement without moves)."""
+    pose = "hand" if seed % 2 else "ear"
+    return (f"walk.walker={walker}", "placement.kind=handheld", "placement.handheld_moves=0",
+            f"placement.handheld_initial_pose={pose}")
+
+
+def _prior_from_walks(w: Path, walks, label: str):
+    """Whole-walk method-1 fits of ``walks`` = [(walker, seed, sets), ...] → (prior, training)."""
+    training, coefs, resid = [], [], []
+    for walker, seed, sets in walks:
+        mcap = simulate(w, "pocket-walk", seed, sets=sets)
+        x, v = whole_walk_samples(mcap)
+        model = sm.fit_linear_speed_model(x[:, 0], x[:, 1], x[:, 2], v)
+        r = v - x @ model.coefficients
+        coefs.append(model.coefficients)
+        resid.append(r)
+        training.append({"scenario": "pocket-walk", "walker": walker, "seed": seed,
+                         "settings": list(sets), "epochs": int(v.size),
+                         "coefficients": model.coefficients.tolist(),
+                         "residual_rms_mps": float(np.sqrt(np.mean(r * r)))})
+        print(f"- {label} walker {walker} seed {seed}: {v.size} epochs, (A, B, C) = "
+              f"{np.round(model.coefficients, 4)}, residual "
+              f"{training[-1]['residual_rms_mps']:.3f} m/s")
+    rms = float(np.sqrt(np.mean(np.concatenate(resid) ** 2)))
+    window_s = pns_stage.PnsStageSettings().window_s
+    prior = sm.SpeedModelPrior.from_models(
+        coefs, rms, epochs_per_window=window_s * 1.0,
+        source=f"whole-walk GPS calibrations, pocket-walk storyline, {label} placement, walkers "
+               f"{'/'.join(PRIOR_WALKERS)}, seeds {', '.join(map(str, PRIOR_SEEDS))}")
+    return prior, training
+
+
 def write_prior(w: Path, out: Path) -> None:
+    trunk, trunk_training = _prior_from_walks(
+        w, [(walker, seed, trunk_walk_sets(seed, walker)) for walker in PRIOR_WALKERS
+            for seed in PRIOR_SEEDS], "trunk (hand / ear)")
     training, coefs, resid = [], [], []
     for walker in PRIOR_WALKERS:
         for seed in PRIOR_SEEDS:
@@ -378,16 +419,23 @@ def write_prior(w: Path, out: Path) -> None:
         coefs, rms, epochs_per_window=window_s * 1.0,
         source=f"whole-walk GPS calibrations, pocket-walk, walkers {'/'.join(PRIOR_WALKERS)}, "
                f"seeds {', '.join(map(str, PRIOR_SEEDS))}")
-    doc = {"format": pns_stage.PRIOR_FORMAT, "version": 1,
+    doc = {"format": pns_stage.PRIOR_FORMAT, "version": 2,
            "description": "Gaussian prior on the PNS speed model v = A·MEAN + B·FREQ + C·STD "
                           "(m/s from m/s², Hz, m/s²; thesis §3.5.2.3 stored coefficients): mean "
                           "and covariance of whole-walk calibrations of two simulated walkers; "
-                          "noise_mps = residual RMS × sqrt(epochs per 2 s feature window at 1 Hz)",
+                          "noise_mps = residual RMS × sqrt(epochs per 2 s feature window at 1 Hz)."
+                          " `prior`: device in the trouser pocket (leg placement); "
+                          "`placements.trunk`: device in the hand or at the ear (trunk "
+                          "placement: no leg-swing lever arm, so a different MEAN and STD of |f|"
+                          " at the same pace)",
            "generator": "python benchmarks/report_pns.py --write-prior "
                         "datasets/pns_speed_prior.json",
-           "prior": prior.to_dict(), "training": training}
+           "prior": prior.to_dict(), "training": training,
+           "placements": {"trunk": trunk.to_dict()},
+           "placement_training": {"trunk": trunk_training}}
     out.write_text(json.dumps(doc, indent=1, ensure_ascii=False) + "\n", encoding="utf-8")
-    print(f"prior mean {np.round(prior.mean, 4)}, noise {prior.noise_mps:.3f} m/s → {out}")
+    print(f"prior mean {np.round(prior.mean, 4)}, noise {prior.noise_mps:.3f} m/s; trunk "
+          f"{np.round(trunk.mean, 4)}, noise {trunk.noise_mps:.3f} m/s → {out}")
 
 
 def section_calibration(w, seeds):

@@ -167,3 +167,31 @@ def test_prior_weight_limits_and_validation():
         sm.SpeedModelPrior.from_models([[0.0, 1.0, 0.0]], 0.1)
     with pytest.raises(ValueError, match="weight"):
         sm.fit_linear_speed_model_prior(*x.T, v, prior, weight=0.0)
+
+
+def test_placement_model_uses_each_class_and_prior_per_class():
+    """One prior-based model per placement class: a class with calibration epochs follows them,
+    a class without epochs keeps its own prior mean (not the other placement's coefficients)."""
+    from estimators.pedestrian import placement as pl
+
+    leg_prior = sm.SpeedModelPrior.from_models([[-0.25, 1.8, 0.25], [-0.24, 1.9, 0.3]], 0.1)
+    trunk_prior = sm.SpeedModelPrior.from_models([[-0.19, 1.4, 0.3], [-0.2, 1.45, 0.33]], 0.1)
+    rng = np.random.default_rng(3)
+    n = 200
+    x = np.column_stack([rng.normal(10.0, 0.1, n), rng.uniform(1.6, 2.0, n),
+                         rng.uniform(1.2, 2.0, n)])
+    truth = np.array([-0.2, 1.5, 0.5])
+    v = x @ truth
+    cls = np.full(n, pl.LEG)
+    model, counts = sm.fit_placement_prior(x, v, cls, {pl.LEG: leg_prior,
+                                                       pl.TRUNK: trunk_prior})
+    assert counts == {pl.LEG: n, pl.TRUNK: 0}
+    np.testing.assert_allclose(model.models[pl.TRUNK].coefficients, trunk_prior.mean)
+    err_post = np.abs(model.models[pl.LEG].speed_mps(*x.T) - v).mean()
+    err_prior = np.abs(leg_prior.model.speed_mps(*x.T) - v).mean()
+    assert err_post < 0.3 * err_prior, (err_post, err_prior)
+    # per-sample selection
+    placement = np.where(np.arange(n) % 2 == 0, pl.LEG, pl.TRUNK)
+    speed = model.speed_mps(*x.T, placement)
+    np.testing.assert_allclose(speed[::2], model.models[pl.LEG].speed_mps(*x[::2].T))
+    np.testing.assert_allclose(speed[1::2], trunk_prior.model.speed_mps(*x[1::2].T))

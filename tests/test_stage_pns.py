@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 
+from estimators.pedestrian import placement as pl
 from estimators.pedestrian.speed_model import LinearSpeedModel, SpeedClassTable
 from navscope import datasets, profiles
 from navscope.checks import RrdData
@@ -33,6 +34,13 @@ def _replay(mcap: str, rrd, *extra) -> RrdData:
     return RrdData(rrd)
 
 
+def _texts(data: RrdData, entity: str) -> list[str]:
+    import pyarrow.compute as pc
+
+    tbl = data.store.reader(index="time", contents=entity).to_arrow_table()
+    return [str(x) for x in pc.list_flatten(tbl.column(f"{entity}:TextLog:text")).to_pylist()]
+
+
 def _metric(data: RrdData, name: str) -> float:
     return float(data.series(f"/metrics/pns/{name}").values[-1])
 
@@ -48,9 +56,13 @@ def pocket(pocket_mcap, tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def handheld(tmp_path_factory):
-    mcap = _simulate(tmp_path_factory, "handheld-walk", 120)
-    return _replay(mcap, tmp_path_factory.mktemp("rrd") / "handheld.rrd")
+def handheld_mcap(tmp_path_factory):
+    return _simulate(tmp_path_factory, "handheld-walk", 120)
+
+
+@pytest.fixture(scope="module")
+def handheld(handheld_mcap, tmp_path_factory):
+    return _replay(handheld_mcap, tmp_path_factory.mktemp("rrd") / "handheld.rrd")
 
 
 def test_pocket_walk_steps_distance_and_tracks(pocket):
@@ -105,6 +117,31 @@ def test_handheld_walk_unconstrained_detects_moves(handheld):
         assert np.isfinite(_metric(handheld, name)), name
     world = handheld.series("/world/pns_constrained")
     assert np.all(np.diff(world.t_ns) > 0)
+    # hand ↔ pocket ↔ ear: both placement classes recognised, each with its own speed model
+    assert "/pns/placement" in handheld.entities
+    leg = _metric(handheld, "placement_leg_share")
+    trunk = _metric(handheld, "placement_trunk_share")
+    assert leg + trunk == pytest.approx(1.0)
+    assert 0.1 < leg < 0.5  # pocket: about a quarter of the walk
+    assert _metric(handheld, "trunk_coef_freq_m") != _metric(handheld, "leg_coef_freq_m")
+
+
+def test_handheld_without_gps_placement_aware_speed(tmp_path, handheld_mcap):
+    """No GPS at all, no profile: the stored default coefficients. Pocket coefficients applied
+    in the hand / at the ear overestimate the distance (+18…+22 % on the full 240 s walks); the
+    per-placement priors remove that placement bias (what is left is the walker-A vs population
+    difference). Measured on this 120 s walk: +9.4 % placement-aware, +20.2 % pocket
+    coefficients everywhere."""
+    err = {}
+    for aware in ("true", "false"):
+        code = main(["replay", handheld_mcap, "--save", str(tmp_path / f"{aware}.rrd"),
+                     "--drop", "/gps/**", *FAST, "--set", "attitude.enabled=false",
+                     "--set", f"pns.profile_dir={tmp_path / 'none'!s}",
+                     "--set", f"pns.placement_aware={aware}"])
+        assert code == 0
+        err[aware] = _metric(RrdData(tmp_path / f"{aware}.rrd"), "distance_error_pct")
+    assert err["false"] > 14.0, err
+    assert abs(err["true"]) < 12.0 and abs(err["true"]) < err["false"] - 7.0, err
 
 
 def test_stored_profile_round_trip_and_replay(tmp_path, pocket_mcap):
@@ -150,6 +187,30 @@ def test_no_gps_no_profile_uses_the_stored_default_coefficients(tmp_path, pocket
     assert abs(_metric(data, "distance_error_pct")) <= 12.0
 
 
+def test_placement_profiles_round_trip(tmp_path, handheld_mcap):
+    """A GPS-calibrated hand-held walk stores one class table per placement (``<p>.json`` for
+    the leg, ``<p>.trunk.json`` for the trunk); a run without GPS uses each placement's own."""
+    pdir = tmp_path / "profiles"
+    code = main(["replay", handheld_mcap, "--save", str(tmp_path / "a.rrd"), *FAST,
+                 "--set", "attitude.enabled=false", "--set", f"pns.profile_dir={pdir!s}",
+                 "--set", "pns.save_profile=true", "--set", "pns.profile=u"])
+    assert code == 0
+    leg, _ = profiles.load_profile(pdir, "u")
+    trunk, _ = profiles.load_profile(pdir, "u.trunk")
+    assert any(m is not None for m in leg.models) and any(m is not None for m in trunk.models)
+    assert not np.allclose(leg.model_for(1.8).coefficients, trunk.model_for(1.8).coefficients)
+    code = main(["replay", handheld_mcap, "--save", str(tmp_path / "b.rrd"), "--drop",
+                 "/gps/**", *FAST, "--set", "attitude.enabled=false",
+                 "--set", f"pns.profile_dir={pdir!s}", "--set", "pns.profile=u"])
+    assert code == 0
+    data = RrdData(tmp_path / "b.rrd")
+    texts = _texts(data, "/events")
+    assert any("stored class coefficients" in x and "leg: profile 'u'" in x
+               and "trunk: profile 'u.trunk'" in x for x in texts), texts
+    # the walker's own tables, learnt on this walk: close to the truth distance
+    assert abs(_metric(data, "distance_error_pct")) < 5.0
+
+
 def test_shipped_prior_provenance():
     """The shipped prior is what its training list says, from seeds disjoint from the
     evaluation seeds (1–10 in the tests and the report)."""
@@ -164,6 +225,18 @@ def test_shipped_prior_provenance():
     assert np.all(np.linalg.eigvalsh(prior.cov) > 0)
     with pytest.raises(UserError, match="pns.prior"):
         pns_stage.load_prior("/nonexistent/prior.json")
+    # the trunk (hand / ear) prior: the same storyline, walkers and seeds, device in the hand or
+    # at the ear for the whole walk
+    trunk_train = doc["placement_training"]["trunk"]
+    assert {t["walker"] for t in trunk_train} == {"A", "B"}
+    assert all(t["seed"] > 10 for t in trunk_train)
+    assert all("placement.kind=handheld" in t["settings"] and "placement.handheld_moves=0"
+               in t["settings"] for t in trunk_train)
+    priors = pns_stage.load_placement_priors("default")
+    np.testing.assert_allclose(priors[pl.TRUNK].mean,
+                               np.mean([t["coefficients"] for t in trunk_train], axis=0))
+    np.testing.assert_allclose(priors[pl.LEG].mean, prior.mean)
+    assert np.all(np.linalg.eigvalsh(priors[pl.TRUNK].cov) > 0)
 
 
 def test_first_minute_calibration_with_prior_across_seeds(tmp_path):

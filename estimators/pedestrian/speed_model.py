@@ -23,6 +23,10 @@ extrapolates to other paces with a wrong slope (4–30 % distance error on the s
 whole-walk coefficients of several walkers (the thesis's stored coefficients, §3.5.2.3.1) — and
 :func:`fit_linear_speed_model_prior` its Bayesian (ridge) update by the calibration epochs: the
 directions the calibration excites follow the data, the others stay at the stored values.
+
+:class:`PlacementSpeedModel` holds one model per device-placement class (leg / trunk,
+:mod:`.placement`) chosen per sample, and :func:`fit_placement_prior` updates each class's prior
+by that class's calibration epochs: MEAN and STD depend on the placement, FREQ does not.
 """
 
 from __future__ import annotations
@@ -223,13 +227,14 @@ def fit_power_speed_model(mean_mps2, freq_hz, std_mps2, ref_speed_mps,
 
 # --------------------------------------------------------------------------- calibration
 def reference_samples(time_s, mean_mps2, freq_hz, std_mps2, ref_time_s, ref_speed_mps,
-                      fraction: float = 1.0, walking=None, min_speed_mps: float = 0.3
-                      ) -> tuple[np.ndarray, np.ndarray]:
+                      fraction: float = 1.0, walking=None, min_speed_mps: float = 0.3,
+                      return_times: bool = False):
     """Features interpolated at the reference epochs and the matching reference speeds.
 
     Keeps epochs inside the first ``fraction`` of the reference time span, inside the feature
     record, with reference speed ≥ ``min_speed_mps`` and (if given) walking at that epoch
-    (nearest feature sample). Returns ``(features (M, 3), speed (M,))``."""
+    (nearest feature sample). Returns ``(features (M, 3), speed (M,))``, plus the kept epoch
+    times (s) with ``return_times``."""
     t = np.asarray(time_s, float)
     tr = np.asarray(ref_time_s, float)
     vr = np.asarray(ref_speed_mps, float)
@@ -242,7 +247,7 @@ def reference_samples(time_s, mean_mps2, freq_hz, std_mps2, ref_time_s, ref_spee
     tr, vr = tr[sel], vr[sel]
     feats = np.column_stack([np.interp(tr, t, np.asarray(c, float))
                              for c in (mean_mps2, freq_hz, std_mps2)])
-    return feats, vr
+    return (feats, vr, tr) if return_times else (feats, vr)
 
 
 def calibrate_speed_model(time_s, mean_mps2, freq_hz, std_mps2, ref_time_s, ref_speed_mps,
@@ -258,6 +263,46 @@ def calibrate_speed_model(time_s, mean_mps2, freq_hz, std_mps2, ref_time_s, ref_
     if prior is not None and method == METHOD_GLOBAL:
         return fit_linear_speed_model_prior(feats[:, 0], feats[:, 1], feats[:, 2], vr, prior)
     return fit_linear_speed_model(feats[:, 0], feats[:, 1], feats[:, 2], vr, method)
+
+
+@dataclass
+class PlacementSpeedModel:
+    """One eq. 3.40 model per device-placement class (:mod:`.placement`: ``LEG`` pocket,
+    ``TRUNK`` hand / ear / belt), chosen per sample by the recognised placement: the MEAN and STD
+    of ``|f|`` depend on where the device is carried, so coefficients of one placement are biased
+    in another."""
+
+    models: dict  # placement code -> LinearSpeedModel | SpeedClassTable
+
+    def speed_mps(self, mean_mps2, freq_hz, std_mps2, placement) -> np.ndarray:
+        """Speed (m/s, ≥ 0) with the model of each sample's placement class (int array; samples
+        of a class without a model get 0)."""
+        pl = np.asarray(placement)
+        x = _stack(mean_mps2, freq_hz, std_mps2)
+        v = np.zeros(x.shape[0])
+        for code, model in self.models.items():
+            sel = pl == code
+            if sel.any():
+                v[sel] = model.speed_mps(x[sel, 0], x[sel, 1], x[sel, 2])
+        return v
+
+
+def fit_placement_prior(x, v, placement_at_epochs, priors: dict, weight: float = 1.0
+                        ) -> tuple[PlacementSpeedModel, dict[int, int]]:
+    """Per placement class c, the Bayesian update (:func:`fit_linear_speed_model_prior`) of
+    ``priors[c]`` by the calibration epochs recognised in class c (none ⇒ the prior mean of c).
+    ``x`` (M, 3) features and ``v`` (M,) reference speed at the epochs. Returns the model and the
+    number of epochs per class."""
+    pl = np.asarray(placement_at_epochs)
+    x = np.asarray(x, float).reshape(-1, 3)
+    v = np.asarray(v, float)
+    models, counts = {}, {}
+    for code, prior in priors.items():
+        sel = pl == code
+        counts[code] = int(np.count_nonzero(sel))
+        models[code] = fit_linear_speed_model_prior(x[sel, 0], x[sel, 1], x[sel, 2], v[sel],
+                                                    prior, weight)
+    return PlacementSpeedModel(models), counts
 
 
 def distance_m(time_s, speed_mps) -> float:

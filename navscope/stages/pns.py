@@ -26,6 +26,16 @@ body FRD → NED attitude); never reads ``/truth/*`` or simulator settings.
    fit_linear_speed_model_prior`); ``prior_weight`` scales the data against the prior,
    ``prior = "none"`` is the unregularised fit. Without GPS and without a user profile the prior
    mean is the speed model (``prior = "none"``: no PNS track).
+   **Placement** (``placement_aware``, :mod:`estimators.pedestrian.placement`): the MEAN and STD
+   of ``|f|`` depend on where the device is carried (the thigh's lever arm), FREQ does not, so
+   pocket coefficients overestimate the hand / ear speed by ≈ 20 %. The placement class (leg =
+   pocket, trunk = hand / ear / belt) is recognised per sample from the gyro's rotation-rate
+   spread (leg swing); classes under ``placement_min_share`` of the walking samples are merged
+   into the dominant one (a pocket walk stays one class: the single-placement path above). With
+   two classes, each has its own prior (``prior`` of the file for the leg, ``placements.trunk``
+   for the trunk), updated by the calibration epochs recognised in that class (none ⇒ its prior
+   mean); profiles are stored and read per placement (``<profile>`` leg, ``<profile>.trunk``),
+   a placement without a profile using its stored default.
 5. **Walking direction**: constrained — device heading (``heading_source``, the attitude filter by
    default) + the constant device-to-walking offset, the circular mean of ``GPS course − device
    heading`` (device heading averaged over the feature window) at the reliable epochs with speed
@@ -43,12 +53,14 @@ body FRD → NED attitude); never reads ``/truth/*`` or simulator settings.
 Outputs: ``/map/pns``, ``/world/pns`` (+ ``/trail``; ``pns_constrained`` too when the
 unconstrained mode is on), ``/walking/heading`` (deg, [−180, 180), NaN at wraps, walking only),
 ``/pns/speed_mps``, ``/pns/features/{mean_mps2,freq_hz,std_mps2}``, ``/pns/walking``,
-``/pns/motion``, ``/pns/coefficients`` (A, B, C at the calibration end), ``/pns/device_offset_deg``
+``/pns/motion``, ``/pns/placement`` (0 trunk, 1 leg), ``/pns/coefficients`` (A, B, C at the
+calibration end; per placement ``/metrics/pns/{leg,trunk}_coef_*``), ``/pns/device_offset_deg``
 (unconstrained), static ``/metrics/pns/coef_{mean_s,freq_m,std_s}`` and
 ``/metrics/pns/heading_offset_deg``; tracks and series at ``log_rate_hz``.
 ``block.products["pns"]`` (per IMU sample): ``t_ns``, ``speed_mps``, ``walking_heading_deg``,
-``walking``, ``mean_mps2``, ``freq_hz``, ``std_mps2``, ``coefficients`` (A, B, C or the class
-table), ``pos_ned_m`` (N, 3: north, east from the ENU origin, down NaN — the PNS is 2-D), plus
+``walking``, ``mean_mps2``, ``freq_hz``, ``std_mps2``, ``placement``, ``coefficients`` (A, B, C
+or the class table / per-placement model), ``pos_ned_m`` (N, 3: north, east from the ENU origin,
+down NaN — the PNS is 2-D), plus
 ``step_times_ns``, ``move_times_ns``, ``mode``, ``constrained_pos_ned_m``, ``calibration``.
 """
 
@@ -63,6 +75,7 @@ import pymap3d
 from estimators import frames as fr
 from estimators.pedestrian import dead_reckoning as dr
 from estimators.pedestrian import features as fe
+from estimators.pedestrian import placement as pl
 from estimators.pedestrian import speed_model as sm
 from estimators.pedestrian import steps as st
 from estimators.pedestrian.step_frequency import cumsum0
@@ -94,6 +107,16 @@ class PnsStageSettings:
     prior_weight: float = field(default=1.0, metadata={
         "doc": "weight of the calibration data against the prior (∞ = no prior, → 0 = prior "
                "only)"})
+    placement_aware: bool = field(default=True, metadata={
+        "doc": "recognise the device placement (leg = pocket, trunk = hand / ear / belt) from "
+               "the gyro and use one prior-based speed model per placement (needs the prior "
+               "and method `global`)"})
+    leg_rotation_spread_min_radps: float = field(default=1.0, metadata={
+        "doc": "placement: leg-mounted when the 2 s rotation-rate spread is at least this "
+               "(rad/s; thigh swing ≈ 1–3, hand / ear / belt ≈ 0.03–0.8)"})
+    placement_min_share: float = field(default=0.05, metadata={
+        "doc": "placement classes holding less than this share of the walking samples are "
+               "merged into the dominant one"})
     min_calibration_speed_mps: float = field(default=0.3, metadata={
         "doc": "GPS epochs slower than this are not used for calibration"})
     gps_hdop_max: float = field(default=2.5, metadata={
@@ -238,6 +261,39 @@ def _decimation(t_s, rate_hz):
     return max(1, int(round(fs / max(rate_hz, 1e-6))))
 
 
+def _model_note(m) -> str:
+    return (f"v = {m.coef_mean_s:.4f}·MEAN + {m.coef_freq_m:.4f}·FREQ + "
+            f"{m.coef_std_s:.4f}·STD")
+
+
+def _placement_note(model, counts) -> str:
+    return "; ".join(f"{pl.PLACEMENT_NAMES[c]} ({counts.get(c, 0)} epochs): {_model_note(m)}"
+                     for c, m in model.models.items())
+
+
+def profile_name(profile: str, placement: int) -> str:
+    """User-profile file name of a placement class: ``<profile>`` for the leg (pocket; the
+    single-placement profiles of earlier versions), ``<profile>.trunk`` for the trunk."""
+    return profile if placement == pl.LEG else f"{profile}.{pl.PLACEMENT_NAMES[placement]}"
+
+
+def recognised_placement(gyro_radps, fs, walking, s: PnsStageSettings) -> np.ndarray:
+    """Placement class per IMU sample (:func:`estimators.pedestrian.placement.
+    classify_placement`); classes with less than ``placement_min_share`` of the walking samples
+    are merged into the dominant class (a slow start or a device move, not a placement)."""
+    cls = pl.classify_placement(gyro_radps, fs, pl.PlacementSettings(
+        leg_min_radps=s.leg_rotation_spread_min_radps, window_s=s.window_s), s.centred)
+    w = np.asarray(walking, bool)
+    if not w.any():
+        return np.full(cls.size, pl.TRUNK, np.int8)
+    share = {c: float(np.mean(cls[w] == c)) for c in (pl.LEG, pl.TRUNK)}
+    dominant = max(share, key=share.get)
+    for c, f in share.items():
+        if c != dominant and f < s.placement_min_share:
+            cls[cls == c] = dominant
+    return cls
+
+
 PRIOR_FILE = "pns_speed_prior.json"
 PRIOR_FORMAT = "navscope-pns-speed-prior"
 
@@ -262,6 +318,29 @@ def load_prior(spec: str) -> sm.SpeedModelPrior | None:
         return sm.SpeedModelPrior.from_dict(data["prior"])
     except (ValueError, KeyError, TypeError) as exc:
         raise UserError(f"pns.prior: unreadable prior {path}: {exc}") from None
+
+
+def load_placement_priors(spec: str) -> dict[int, sm.SpeedModelPrior] | None:
+    """Per placement class (``pl.LEG``, ``pl.TRUNK``) the prior of ``pns.prior``: the file's
+    ``prior`` (pocket walks) for the leg and its ``placements.trunk`` (hand / ear walks) for the
+    trunk; a file without ``placements`` gives its one prior to both classes."""
+    import json
+    from pathlib import Path
+
+    from navscope import datasets
+    from navscope.errors import UserError
+
+    leg = load_prior(spec)
+    if leg is None:
+        return None
+    path = datasets.path(PRIOR_FILE) if spec == "default" else Path(spec).expanduser()
+    data = json.loads(path.read_text(encoding="utf-8"))
+    try:
+        trunk = data.get("placements", {}).get("trunk")
+        trunk = leg if trunk is None else sm.SpeedModelPrior.from_dict(trunk)
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise UserError(f"pns.prior: unreadable trunk prior in {path}: {exc}") from None
+    return {pl.LEG: leg, pl.TRUNK: trunk}
 
 
 @dataclass
@@ -295,20 +374,47 @@ class PnsStage:
         require(s.prior_weight > 0, "pns.prior_weight must be positive")
         self.settings = s
         self.prior = load_prior(s.prior)
+        self.priors = load_placement_priors(s.prior) if s.placement_aware else None
 
     def wants(self, block: Block) -> bool:
         imu = block.columns.get("/imu")
         return imu is not None and len(imu["stamp_ns"]) > 10
 
     # -- calibration ---------------------------------------------------------------------------
-    def _stored(self):
+    def _stored(self, name: str | None = None):
         s = self.settings
-        loaded = profiles.load_profile(s.profile_dir, s.profile)
+        loaded = profiles.load_profile(s.profile_dir, name or s.profile)
         return None if loaded is None else loaded[0]
 
-    def calibrate(self, t_s, t0_ns, feats, freq, walking, gps: GpsReference | None, events):
+    def _save_tables(self, x, v, sel=None, name=None) -> str:
+        """Fit the per-FREQ-class table on the epochs ``sel`` and merge it into profile
+        ``name``; returns the note (empty when no class had enough epochs)."""
+        s = self.settings
+        if sel is not None:
+            x, v = x[sel], v[sel]
+        name = name or s.profile
+        table = sm.SpeedClassTable.fit(list(s.class_edges_hz), x[:, 0], x[:, 1], x[:, 2], v,
+                                       s.method, profile=name)
+        counts = profiles.class_sample_counts(table, x[:, 1])
+        counts = [c if m is not None else 0 for c, m in zip(counts, table.models, strict=True)]
+        if not any(counts):
+            return ""
+        merged, n = profiles.merge(profiles.load_profile(s.profile_dir, name), table, counts)
+        return f"; class coefficients stored in {profiles.save_profile(s.profile_dir, merged, n)}"
+
+    def calibrate(self, t_s, t0_ns, feats, freq, walking, gps: GpsReference | None, events,
+                  placement=None):
+        """Speed model of ``calibration`` (module docstring, step 4). ``placement`` (per sample,
+        :mod:`estimators.pedestrian.placement` codes, only the classes present while walking):
+        with ``placement_aware`` and a prior, one prior-based model per class."""
         s = self.settings
         mean, std = feats.mean_mps2, feats.rms1_mps2
+        classes = (sorted(set(np.unique(placement[walking]).tolist()))
+                   if placement is not None else [])
+        prior = (self.priors[classes[0]] if self.priors is not None and classes
+                 else self.prior)
+        by_placement = (self.priors is not None and s.method == sm.METHOD_GLOBAL
+                        and len(classes) > 1)
         if s.calibration in ("gps", "gps_fraction") and gps is not None and gps.reliable.any():
             rel = gps.reliable
             tg = (gps.t_ns[rel] - t0_ns) / 1e9
@@ -316,45 +422,67 @@ class PnsStage:
             keep = tg <= tg[0] + s.calibration_window_s
             tg, vg = tg[keep], vg[keep]
             fraction = s.calibration_fraction if s.calibration == "gps_fraction" else 1.0
-            x, v = sm.reference_samples(t_s, mean, freq, std, tg, vg, fraction, walking,
-                                        s.min_calibration_speed_mps)
+            x, v, te = sm.reference_samples(t_s, mean, freq, std, tg, vg, fraction, walking,
+                                            s.min_calibration_speed_mps, return_times=True)
             if v.size >= 10:
                 use_prior = self.prior is not None and s.method == sm.METHOD_GLOBAL
-                if use_prior:
+                if use_prior and by_placement:
+                    k = np.clip(np.searchsorted(t_s, te), 0, t_s.size - 1)
+                    model, counts = sm.fit_placement_prior(
+                        x, v, placement[k], {c: self.priors[c] for c in classes},
+                        s.prior_weight)
+                elif use_prior:
                     model = sm.fit_linear_speed_model_prior(x[:, 0], x[:, 1], x[:, 2], v,
-                                                            self.prior, s.prior_weight)
+                                                            prior, s.prior_weight)
                 else:
                     model = sm.fit_linear_speed_model(x[:, 0], x[:, 1], x[:, 2], v, s.method)
                 t_end = tg[0] + fraction * (tg[-1] - tg[0])
                 end_ns = t0_ns + int(t_end * 1e9)
                 how = f"{s.method}, prior {s.prior}" if use_prior else s.method
                 note = (f"pns: speed model calibrated on {v.size} GPS epochs "
-                        f"({s.calibration}, {how}): v = {model.coef_mean_s:.4f}·MEAN + "
-                        f"{model.coef_freq_m:.4f}·FREQ + {model.coef_std_s:.4f}·STD")
-                if s.save_profile:
-                    table = sm.SpeedClassTable.fit(list(s.class_edges_hz), x[:, 0], x[:, 1],
-                                                   x[:, 2], v, s.method, profile=s.profile)
-                    counts = profiles.class_sample_counts(table, x[:, 1])
-                    counts = [c if m is not None else 0 for c, m in zip(counts, table.models,
-                                                                        strict=True)]
-                    if any(counts):
-                        old = profiles.load_profile(s.profile_dir, s.profile)
-                        merged, n = profiles.merge(old, table, counts)
-                        path = profiles.save_profile(s.profile_dir, merged, n)
-                        note += f"; class coefficients stored in {path}"
+                        f"({s.calibration}, {how}): " + (
+                            _placement_note(model, counts) if isinstance(
+                                model, sm.PlacementSpeedModel) else _model_note(model)))
+                if s.save_profile and self.priors is not None and classes:
+                    # one profile per placement (the features depend on it): <profile> for the
+                    # leg epochs, <profile>.trunk for the trunk epochs (profile_name)
+                    k = np.clip(np.searchsorted(t_s, te), 0, t_s.size - 1)
+                    for c in classes:
+                        note += self._save_tables(x, v, placement[k] == c,
+                                                  profile_name(s.profile, c))
+                elif s.save_profile:
+                    note += self._save_tables(x, v)
                 return Calibration(model, s.calibration, int(v.size), end_ns, note)
             events.add(t0_ns, f"pns: only {v.size} usable GPS epochs for the speed model, "
                        "falling back to the stored profile", "WARN")
-        table = self._stored()
-        if table is not None:
-            return Calibration(table, "stored", 0, t0_ns,
-                               f"pns: stored class coefficients of profile {s.profile!r}")
+        if self.priors is not None and classes:
+            # per placement: its own profile, else that placement's stored default
+            tables = {c: self._stored(profile_name(s.profile, c)) for c in classes}
+            if any(t is not None for t in tables.values()):
+                models = {c: t if t is not None else self.priors[c].model
+                          for c, t in tables.items()}
+                names = ", ".join(f"{pl.PLACEMENT_NAMES[c]}: " + (
+                    f"profile {profile_name(s.profile, c)!r}" if t is not None
+                    else f"stored default (prior {s.prior})") for c, t in tables.items())
+                model = (models[classes[0]] if len(classes) == 1
+                         else sm.PlacementSpeedModel(models))
+                return Calibration(model, "stored", 0, t0_ns,
+                                   f"pns: stored class coefficients ({names})")
+        else:
+            table = self._stored()
+            if table is not None:
+                return Calibration(table, "stored", 0, t0_ns,
+                                   f"pns: stored class coefficients of profile {s.profile!r}")
         if self.prior is not None:
-            m = self.prior.model
+            if by_placement:
+                m = sm.PlacementSpeedModel({c: self.priors[c].model for c in classes})
+                text = _placement_note(m, dict.fromkeys(classes, 0))
+            else:
+                m = prior.model
+                text = _model_note(m)
             return Calibration(m, "prior", 0, t0_ns,
                                f"pns: no profile {s.profile!r}: stored default coefficients "
-                               f"(prior {s.prior}): v = {m.coef_mean_s:.4f}·MEAN + "
-                               f"{m.coef_freq_m:.4f}·FREQ + {m.coef_std_s:.4f}·STD")
+                               f"(prior {s.prior}): {text}")
         return None
 
     def heading_offset(self, t_s, t0_ns, psi_dev_win, walking, gps: GpsReference | None):
@@ -379,7 +507,7 @@ class PnsStage:
 
         s = self.settings
         events = block.products["events"]
-        t_ns, t_s, _gyro, accel, _mag = imu_frd(block)
+        t_ns, t_s, gyro, accel, _mag = imu_frd(block)
         t0_ns = int(t_ns[0])
         fs = 1.0 / float(np.median(np.diff(t_s)))
         a = fe.accel_norm_mps2(accel)
@@ -415,13 +543,30 @@ class PnsStage:
         if gps is not None and sum(gps.rejected.values()):
             reasons = ", ".join(f"{k}: {v}" for k, v in gps.rejected.items() if v)
             events.add(int(gps.t_ns[0]), f"pns: GPS epochs not used ({reasons})", "INFO")
-        cal = self.calibrate(t_s, t0_ns, feats, freq, walking, gps, events)
+        placement = recognised_placement(gyro, fs, walking, s) if s.placement_aware else None
+        if placement is not None:
+            sink.scalars("/pns/placement", td, placement[::dec].astype(float))
+            products["placement"] = placement
+            walk_cls = placement[walking]
+            for c in np.unique(walk_cls):
+                sink.metric(f"/metrics/pns/placement_{pl.PLACEMENT_NAMES[int(c)]}_share",
+                            float(np.mean(walk_cls == c)))
+        cal = self.calibrate(t_s, t0_ns, feats, freq, walking, gps, events, placement)
         if cal is None:
             events.add(t0_ns, "pns: no speed calibration (no reliable GPS, no stored profile "
                        f"{s.profile!r}, pns.prior = none): no PNS track", "WARN")
             return
         events.add(cal.end_ns, cal.note, "INFO")
-        speed = cal.model.speed_mps(feats.mean_mps2, freq, feats.rms1_mps2)
+        if isinstance(cal.model, sm.PlacementSpeedModel):
+            speed = cal.model.speed_mps(feats.mean_mps2, freq, feats.rms1_mps2, placement)
+            for c, mod in cal.model.models.items():
+                if not isinstance(mod, sm.LinearSpeedModel):
+                    continue  # a stored class table
+                for name, coef in zip(("coef_mean_s", "coef_freq_m", "coef_std_s"),
+                                      mod.coefficients, strict=True):
+                    sink.metric(f"/metrics/pns/{pl.PLACEMENT_NAMES[c]}_{name}", float(coef))
+        else:
+            speed = cal.model.speed_mps(feats.mean_mps2, freq, feats.rms1_mps2)
         speed = np.where(walking & np.isfinite(speed), speed, 0.0)
         if isinstance(cal.model, sm.LinearSpeedModel):
             coef = cal.model.coefficients
