@@ -22,9 +22,17 @@ import rerun as rr
 
 from navscope import APP_ID
 
+SEND_ROWS = 16384
+"""Rows per ``send_columns`` call: one call per hour-long column makes Rerun split a giant chunk
+and keeps ≈ 150 MB more resident (measured: 20 series of 360 000 rows, 423 vs 259 MB peak)."""
+
 
 def _time(t_ns) -> list:
     return [rr.TimeColumn("time", timestamp=np.asarray(t_ns, np.int64).astype("datetime64[ns]"))]
+
+
+def _slices(n: int):
+    return (slice(a, a + SEND_ROWS) for a in range(0, n, SEND_ROWS))
 
 
 class RerunSink:
@@ -74,8 +82,10 @@ class RerunSink:
             return
         if names:
             self.rec.log(entity, rr.SeriesLines(names=names), static=True)
-        self.rec.send_columns(entity, indexes=_time(t_ns),
-                              columns=rr.Scalars.columns(scalars=values))
+        t_ns = np.asarray(t_ns, np.int64)
+        for sl in _slices(len(values)):
+            self.rec.send_columns(entity, indexes=_time(t_ns[sl]),
+                                  columns=rr.Scalars.columns(scalars=values[sl]))
         self.entities.add(entity)
 
     def points3d(self, entity: str, t_ns, xyz_m, radius: float = 0.3, color=None) -> None:
@@ -86,8 +96,10 @@ class RerunSink:
         if color is not None:
             self.rec.log(entity, rr.Points3D.from_fields(radii=radius, colors=[color]),
                          static=True)
-        self.rec.send_columns(entity, indexes=_time(t_ns),
-                              columns=rr.Points3D.columns(positions=xyz_m))
+        t_ns = np.asarray(t_ns, np.int64)
+        for sl in _slices(len(xyz_m)):
+            self.rec.send_columns(entity, indexes=_time(t_ns[sl]),
+                                  columns=rr.Points3D.columns(positions=xyz_m[sl]))
         self.entities.add(entity)
 
     def trail(self, entity: str, xyz_m, color=None) -> None:
@@ -106,8 +118,10 @@ class RerunSink:
         if color is not None:
             self.rec.log(entity, rr.GeoPoints.from_fields(
                 colors=[color], radii=rr.Radius.ui_points(4)), static=True)
-        self.rec.send_columns(entity, indexes=_time(t_ns),
-                              columns=rr.GeoPoints.columns(positions=lat_lon_deg))
+        t_ns = np.asarray(t_ns, np.int64)
+        for sl in _slices(len(lat_lon_deg)):
+            self.rec.send_columns(entity, indexes=_time(t_ns[sl]),
+                                  columns=rr.GeoPoints.columns(positions=lat_lon_deg[sl]))
         self.entities.add(entity)
 
     def geotrail(self, entity: str, lat_lon_deg, color=None) -> None:
@@ -151,9 +165,12 @@ class RerunSink:
         rotation child-to-parent as an x, y, z, w quaternion)."""
         if len(t_ns) == 0:
             return
-        self.rec.send_columns(entity, indexes=_time(t_ns), columns=rr.Transform3D.columns(
-            translation=np.asarray(translation_m, np.float32),
-            quaternion=np.asarray(quat_xyzw, np.float32)))
+        t_ns = np.asarray(t_ns, np.int64)
+        translation_m = np.asarray(translation_m, np.float32)
+        quat_xyzw = np.asarray(quat_xyzw, np.float32)
+        for sl in _slices(len(t_ns)):
+            self.rec.send_columns(entity, indexes=_time(t_ns[sl]), columns=rr.Transform3D.columns(
+                translation=translation_m[sl], quaternion=quat_xyzw[sl]))
         self.entities.add(entity)
 
     def static(self, entity: str, archetype) -> None:
