@@ -5,7 +5,8 @@
 The simulated drive, the attitude filter and the satellite states (prepare_epochs, vectorised)
 are built first and not timed; timed: the along-track inputs (eq. 6.7–6.10) and
 :func:`estimators.ins.tight_ekf.run_tight_ekf` (INS at 100 Hz, filter at 10 Hz, GNSS at 1 Hz,
-all satellites, Doppler + pseudorange, baro, ZUPT at the attitude filter's rest flags), warm
+all satellites, Doppler + pseudorange, baro, ZUPT at the attitude filter's rest flags, heading
+state initialised from the first SPP course), warm
 (a first short run compiles the kernels).
 """
 
@@ -56,8 +57,14 @@ def main() -> None:
     te.run_tight_ekf(t[:n30], inp, epochs[:30], sel[:30], s, origin, init, spp.t_s[i0])
     t0, c0 = time.perf_counter(), time.process_time()
     inp = _inputs_with_axes(q, sim.imu.accel_frd_mps2, g, axes)
+    # GNSS course of the first SPP epochs (initialises the heading-error state, so the timed
+    # run includes the heading and levelling couplings)
+    course = np.full(len(epochs), np.nan)
+    v = spp.vel_ned_mps
+    fast = np.hypot(v[:, 0], v[:, 1]) >= s.heading_init_speed_mps
+    course[:v.shape[0]][fast] = np.arctan2(v[fast, 1], v[fast, 0])
     res = te.run_tight_ekf(t, inp, epochs, sel, s, origin, init, spp.t_s[i0], bt, bh,
-                           at_rest=att.at_rest)
+                           at_rest=att.at_rest, course_rad=course)
     dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     n = t.size
     print(f"INS + tight EKF: {n} IMU samples ({n / 360000:.2f} h at 100 Hz), "

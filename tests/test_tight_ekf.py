@@ -111,3 +111,55 @@ def test_along_track_integration_exact_for_constant_acceleration():
     assert v[-1] == pytest.approx(t[-1])
     assert p[-1, 1] == pytest.approx(0.5 * t[-1] ** 2, rel=1e-9)
     assert abs(p[-1, 0]) < 1e-9
+
+
+def _yaw_quat(psi):
+    return np.column_stack([np.cos(psi / 2), np.zeros_like(psi), np.zeros_like(psi),
+                            np.sin(psi / 2)])
+
+
+def test_mounting_azimuth_is_independent_of_the_heading_error():
+    """Synthetic level drive, car axis at 3° in the IMU: the acceleration fit recovers it with a
+    30° heading error in the attitude, the velocity-direction estimator absorbs that error."""
+    from estimators.ins.along_track import MisalignmentEstimator, mounting_azimuth
+
+    beta = np.radians(3.0)
+    t = np.arange(0.0, 300.0, 0.01)
+    v = 9.0 + 3.0 * np.sin(2 * np.pi * t / 37.0)  # m/s
+    vdot = 3.0 * 2 * np.pi / 37.0 * np.cos(2 * np.pi * t / 37.0)
+    w = 0.25 * np.sin(2 * np.pi * t / 23.0)  # yaw rate (rad/s), turns left and right
+    psi_car = np.cumsum(w) * 0.01
+    psi_imu = psi_car - beta
+    # specific force in the IMU (level: horizontal acceleration, minus gravity on z)
+    a_n = np.column_stack([vdot * np.cos(psi_car) - v * w * np.sin(psi_car),
+                           vdot * np.sin(psi_car) + v * w * np.cos(psi_car)])
+    c, s_ = np.cos(psi_imu), np.sin(psi_imu)
+    f_b = np.column_stack([c * a_n[:, 0] + s_ * a_n[:, 1], -s_ * a_n[:, 0] + c * a_n[:, 1],
+                           np.full(t.size, -9.81)])
+    gyro = np.column_stack([np.zeros(t.size), np.zeros(t.size), w])
+    q_est = _yaw_quat(psi_imu + np.radians(30.0))  # attitude filter heading 30° off
+    g_t = np.arange(1.0, 300.0, 1.0)
+    g_v = np.interp(g_t, t, v)
+    est = mounting_azimuth(t, q_est, gyro, f_b, g_t, g_v)
+    assert est.ready[-1]
+    assert abs(np.degrees(est.azimuth_rad[-1]) - 3.0) < 0.3
+    old = MisalignmentEstimator(max_yaw_rate_radps=np.radians(90.0))
+    for k in range(0, t.size, 100):
+        vel = v[k] * np.array([np.cos(psi_car[k]), np.sin(psi_car[k]), 0.0])
+        old.update(q_est[k], vel, 0.0)
+    assert abs(np.degrees(old.azimuth_rad) - (3.0 - 30.0)) < 0.5
+
+
+def test_heading_state_initialisation_and_zero_rate_update():
+    ekf = te.TightEkf(te.TightSettings(), (0.76, 0.02, 150.0),
+                      te.TightInit(0.76, 0.02, 150.0, speed_mps=0.0))
+    assert not ekf.heading_ready
+    ekf.init_heading(np.radians(170.0), np.radians(-160.0))  # wraps: ψ_in − course = −30°
+    assert ekf.heading_ready
+    assert np.degrees(ekf.x[te.HEAD]) == pytest.approx(-30.0)
+    assert np.sqrt(ekf.P[te.HEAD, te.HEAD]) == pytest.approx(np.radians(3.0))
+    rate = np.radians(0.04)  # the input heading drifts at rest: gyro bias
+    for _ in range(600):
+        ekf.predict_covariance(0.1, np.array([1.0, 0.0, 0.0]))
+        ekf.update_zaru(rate, 0.1)
+    assert ekf.x[te.HEAD_RATE] == pytest.approx(rate, rel=0.1)

@@ -9,6 +9,8 @@ Public API::
     integrate_along_track(t_s, accel_along_mps2, pitch_rad, heading_rad, speed0_mps=0,
                           pos0_ned_m=0) -> (speed_mps (N,), pos_ned_m (N, 3))
     MisalignmentEstimator().update(quat_wxyz_frd2ned, vel_ned_mps, yaw_rate_radps)
+    mounting_azimuth(t_s, quat, gyro_frd, accel_frd, gnss_t_s, gnss_speed_mps)
+        -> MountingAzimuth  (heading-independent azimuth of the car axis, causal)
 
 Model (vehicle moving along its forward axis, lateral velocity neglected)::
 
@@ -27,8 +29,11 @@ Misalignment (estimated from GPS when moving): the GNSS velocity expressed in IM
 averages its unit vector over epochs with speed above ``min_speed_mps`` and |yaw rate| below
 ``max_yaw_rate_radps`` (lever-arm velocity in turns excluded), optionally with an exponential
 forgetting time. Because it compares the *filter's* attitude with the GNSS course, it also absorbs
-a constant heading bias of the attitude filter (magnetometer calibration residual) — what the
-along-track model needs is exactly the direction of motion.
+the heading error of the attitude filter at that time (tens of degrees with an uncalibrated car
+magnetometer) into the body-frame axis; the along-track acceleration ``axis·f`` then picks up
+``sin(that error)`` of the centripetal acceleration in every turn (0.5 m/s² per m/s² at 30°).
+:func:`mounting_azimuth` estimates the azimuth from the accelerations instead (heading-free); the
+land-vehicle stage uses it for the azimuth and this estimator for the elevation only.
 """
 
 from __future__ import annotations
@@ -167,3 +172,71 @@ class MisalignmentEstimator:
     @property
     def elevation_rad(self) -> float:
         return math.asin(-float(self.car_axis[2]))
+
+
+class MountingAzimuth(NamedTuple):
+    """Causal heading-independent mounting azimuth estimates: after GNSS interval k (ending at
+    ``t_s[k]``) the estimate is ``azimuth_rad[k]`` (NaN until ``ready[k]``)."""
+
+    t_s: np.ndarray
+    azimuth_rad: np.ndarray
+    ready: np.ndarray
+
+
+def mounting_azimuth(t_s, quat_wxyz_frd2ned, gyro_frd_radps, accel_frd_mps2, gnss_t_s,
+                     gnss_speed_mps, max_gap_s: float = 1.5, min_excitation_mps2: float = 0.5,
+                     prior_sigma_deg: float = 2.0,
+                     accel_noise_mps2: float = 0.3) -> MountingAzimuth:
+    """IMU-to-car azimuth of the car axis from accelerations, independent of the attitude
+    filter's heading error (which :class:`MisalignmentEstimator` absorbs into the axis, so that
+    ``axis·f`` then leaks a ``sin(heading error)`` share of the centripetal acceleration into
+    the along-track acceleration).
+
+    Model (no slip, rigid car; lever-arm terms neglected): between two GNSS epochs the mean
+    horizontal specific force in the *levelled IMU frame* (tilt from the attitude filter, yaw the
+    IMU's own, so a heading error cancels) is the car-frame acceleration
+    ``c = (v̇, v·ω_D)`` (GNSS speed difference, mean speed × vertical angular rate) rotated by
+    the azimuth β: ``a_L = Rz(β)·c``. MAP estimate over the intervals so far with ``|c| ≥
+    min_excitation_mps2`` (cumulative, causal) with a zero-mean prior of σ ``prior_sigma_deg``
+    (a mounting of a few degrees) against residuals of σ ``accel_noise_mps2`` (vibration,
+    levelling error, lever arm): ``β = atan2(Σ c × a_L, Σ c · a_L + λ)``, ``λ = σ_a²/σ_β²`` (the
+    small-angle normal equations). ``ready`` once one interval was used."""
+    t = np.asarray(t_s, float)
+    gt = np.asarray(gnss_t_s, float)
+    gs = np.asarray(gnss_speed_mps, float)
+    rot = quat_to_rotmat(np.asarray(quat_wxyz_frd2ned, float))
+    f_n = np.einsum("nij,nj->ni", rot, np.asarray(accel_frd_mps2, float))
+    w_d = np.einsum("nj,nj->n", rot[:, 2, :], np.asarray(gyro_frd_radps, float))
+    yaw = np.arctan2(rot[:, 1, 0], rot[:, 0, 0])
+    fl_x = np.cos(yaw) * f_n[:, 0] + np.sin(yaw) * f_n[:, 1]
+    fl_y = -np.sin(yaw) * f_n[:, 0] + np.cos(yaw) * f_n[:, 1]
+    ok_imu = np.isfinite(fl_x) & np.isfinite(fl_y) & np.isfinite(w_d)
+    cs = [np.concatenate([[0.0], np.cumsum(np.where(ok_imu, x, 0.0))])
+          for x in (fl_x, fl_y, w_d, ok_imu.astype(float))]
+    k_end = np.searchsorted(t, gt, side="right")
+    n = gt.size
+    cross = np.zeros(n)
+    dot = np.zeros(n)
+    count = np.zeros(n)
+    for k in range(1, n):
+        dt = gt[k] - gt[k - 1]
+        if not (0.0 < dt <= max_gap_s and np.isfinite(gs[k]) and np.isfinite(gs[k - 1])):
+            continue
+        i0, i1 = k_end[k - 1], k_end[k]
+        m = cs[3][i1] - cs[3][i0]
+        if m < 1:
+            continue
+        ax, ay, wd = ((cs[j][i1] - cs[j][i0]) / m for j in range(3))
+        cx = (gs[k] - gs[k - 1]) / dt
+        cy = 0.5 * (gs[k] + gs[k - 1]) * wd
+        if math.hypot(cx, cy) < min_excitation_mps2:
+            continue
+        cross[k] = cx * ay - cy * ax
+        dot[k] = cx * ax + cy * ay
+        count[k] = 1.0
+    sc, sd_, sn = (np.cumsum(x) for x in (cross, dot, count))
+    lam = (accel_noise_mps2 / math.radians(prior_sigma_deg)) ** 2
+    ready = sn >= 1
+    az = np.where(ready, np.arctan2(sc, sd_ + lam), np.nan)
+
+    return MountingAzimuth(gt, az, ready)

@@ -1,20 +1,21 @@
 """The thesis's non-standard tight GPS/INS coupling for a land vehicle: the 9-state EKF on the
-along-track INS (thesis §6.2, eq. 6.21–6.25; THESIS_NOTES §5.2) plus one tilt state (below).
-Usable from two satellites.
+along-track INS (thesis §6.2, eq. 6.21–6.25; THESIS_NOTES §5.2) plus attitude-error states for
+the levelling and heading errors of the attitude filter (below). Usable from two satellites.
 
 Public API::
 
     TightSettings, TightEkf(settings, origin_lla, init: TightInit)
         .propagate(t_start_s, t_end_s, ...)  (via run), .update_ins_speed(), .update_gnss(epoch),
-        .update_baro(height_m)
+        .update_baro(height_m), .init_heading(heading_in_rad, course_rad)
     prepare_epochs(ephemerides, epochs) -> list[GnssEpoch]   (satellite states, vectorised)
     select_satellites(epochs, mode) -> list[np.ndarray]       ("all" | "two_latest" | N)
     geometry_ok(alpha, min_difference) -> bool
     run_tight_ekf(t_s, inputs: AlongTrackInputs, epochs, settings, origin_lla, init,
-                  baro_t_s=None, baro_height_m=None) -> TightResult
+                  baro_t_s=None, baro_height_m=None, at_rest=None, course_rad=None)
+        -> TightResult
     BaroCalibration.fit(gps_t_s, gps_height_m, baro_t_s, baro_height_m, window_s)
 
-State (10, ``x``), units and models::
+State (13, ``x``), units and models::
 
     0:3 p   position, local curvilinear NED about ``origin_lla`` (m)       ṗ = v·u(θ, ψ) + w_p
     3   v   true along-track speed (m/s)                          first-order GM (σ_v, τ_v)
@@ -24,16 +25,35 @@ State (10, ``x``), units and models::
     6   d   INS speed-bias rate = along-track acceleration error (m/s²)   ḋ = −d/τ_d + w
     7   cb  receiver clock bias c·δt (m)           two-state clock, continuous model from Allan
     8   cd  receiver clock drift c·δṫ (m/s)        constants (ClockAllan, clock_process_noise_s2)
-    9   ε   tilt error of the car direction: ε = û_D − u_D (rad, ≈ −δθ)  GM (σ_ε, τ_ε)
+    9   ρ_N levelling error of the attitude filter about north (rad)   GM (σ_ρ, τ_ρ) per axis
+    10  ρ_E levelling error about east (rad)
+    11  h   heading error of the car direction ψ_in − ψ (rad)   ḣ = r + w (random walk w)
+    12  r   heading error rate (rad/s, the attitude filter's gyro-z bias residual)  GM (σ_r, τ_r)
 
-Why the 10th state (not in the thesis, which takes pitch as known): the attitude filter's tilt
-error rotates both the specific force and the car direction, so the along-track acceleration
-``u·f_n + g·u_D`` is off by ``g·ε`` (≈ 0.17 m/s² per degree, 40 m after 20 s) and the height
-rate by ``v·ε``. Measured on the simulated urban drive, ``g·ε`` reaches 0.3–0.5 m/s² and drifts
-with the gyro in-run bias, so a speed-bias rate with the accelerometer's σ cannot follow it. With
-ε a state, heights (barometer, pseudoranges) observe it while moving, ZUPT and Dopplers observe
-``d + g·ε``; the INS uses ``a − d̂_fb − g·ε̂`` and the direction ``(u_D − ε̂)`` (horizontal part
-rescaled to unit norm), and the Doppler projections use the corrected pitch.
+Why the levelling states (not in the thesis, which takes pitch as known): the attitude filter's
+tilt error rotates both the specific force and the car direction, so the along-track
+acceleration ``u·f_n + g·u_D`` is off by ``g·ε`` (≈ 0.17 m/s² per degree, 40 m after 20 s) and
+the height rate by ``v·ε``, with ε the car-axis tilt error. Between its accelerometer
+corrections the attitude filter propagates with the gyro, which keeps its attitude error fixed in
+the navigation frame: ε is the projection ``ε = û_D − u_D = ρ_E·u_N − ρ_N·u_E`` of a levelling
+error ρ that is slow in NED, while ε itself jumps at every turn (measured on the simulated urban
+drive: 4° of roll error became 3° of pitch error in a 90° turn). Heights (barometer,
+pseudoranges) and ZUPT/Dopplers observe ε; turns make both components observable. The INS uses
+``a − d̂_fb − g·ε̂`` and the direction ``(u_D − ε̂)`` (horizontal part rescaled to unit norm), and
+the Doppler projections use the corrected pitch.
+
+Why the heading states: with an uncalibrated car magnetometer the attitude filter's heading is off
+by tens of degrees and drifts (−30° → −8° over 15 min on urban-drive seed 23); taken as known it
+rotates the propagated track and the Doppler projections. The heading error is initialised from
+the first GNSS course (``course_rad``, SPP velocity while moving straight) and then estimated
+from Dopplers (``∂(α v)/∂h = v·(e_N u_E − e_E u_N)``) when at least three are used — with two,
+(v, h, cd) are not separable from the pair and h is a consider parameter (its σ enters the
+Doppler model noise) — and from pseudorange positions (cross-track ``δṗ = v·(u_E, −u_N)·h``); the
+INS direction and the Doppler projections use ``ψ_in − ĥ``. The input heading is integrated
+from the gyro by the vehicle stage, so its error is a smooth drift (rate state ``r``, observed
+at rest by zero angular-rate updates, :meth:`TightEkf.update_zaru`). Until
+that initialisation (and with ``heading_state = False``) the heading is taken as known with the
+model noise below.
 
 Measurements:
 
@@ -48,7 +68,7 @@ Measurements:
 
 Closed loop: after every update the speed bias is fed back into the INS speed integrator
 (``v_INS −= b̂``, ``b̂ = 0``) and the bias rate into its acceleration (``a −= d̂``, ``d̂ = 0``) — both
-exact for the linear model; ε stays a total state (like sf). ZUPT: ``v_AT = 0`` at the filter
+exact for the linear model; ρ and h stay total states (like sf). ZUPT: ``v_AT = 0`` at the filter
 steps the IMU rest detector flags (``zupt``). Position is propagated by the corrected INS speed
 ``(v_INS − b̂)/(1 + sf)`` along ``u`` at the IMU rate (eq. 6.8–6.10).
 
@@ -63,9 +83,15 @@ it. The IMU clock is not synchronised with GPS (offset ≤ 10 ms): the residual 
 a timing noise ``imu_sync_sigma_s`` (a uniform ±10 ms is 5.8 ms 1σ) that inflates the pseudorange
 noise by ``σ_t·v`` and the Doppler noise by ``σ_t·|a|``.
 
-Heading errors (no heading state: pitch/heading are inputs): the Doppler noise carries the
-along-track model error ``v·cos E cos θ sin(Az − ψ)·σ_ψ`` (setting ``heading_sigma_deg``), and the
-position process noise a cross-track random walk of density ``v·σ_ψ·√τ_ψ`` (``heading_tau_s``).
+Unmodelled heading errors: the Doppler noise carries the along-track model error
+``v·cos E cos θ sin(Az − ψ)·σ_ψ`` and the position process noise a cross-track random walk of
+density ``v·σ_ψ·√τ_ψ`` (``heading_tau_s``), with σ_ψ = ``heading_unknown_sigma_deg`` before the
+heading state is initialised (``heading_sigma_deg`` with ``heading_state = False``) and
+``heading_residual_sigma_deg`` after.
+
+Divergence: GNSS rows are gated at ``innovation_gate_sigma``; when most rows of an epoch — or
+most rows of one measurement type (≥ 3) — fail, the filter rather than the measurements is
+wrong: P is inflated by the median NIS and the rows are used.
 """
 
 from __future__ import annotations
@@ -87,10 +113,12 @@ from estimators.gnss.time import C_MPS, F_L1_HZ, OMEGA_E_RADPS
 
 from .along_track import AlongTrackInputs
 
-N_STATES = 10
-P_N, P_E, P_D, V_AT, SF, BIAS, BIAS_RATE, CLK_BIAS, CLK_DRIFT, TILT = range(10)
+N_STATES = 13
+(P_N, P_E, P_D, V_AT, SF, BIAS, BIAS_RATE, CLK_BIAS, CLK_DRIFT, TILT_N, TILT_E, HEAD,
+ HEAD_RATE) = range(13)
 STATE_NAMES = ("p_n_m", "p_e_m", "p_d_m", "v_at_mps", "speed_scale_factor", "speed_bias_mps",
-               "speed_bias_rate_mps2", "clock_bias_m", "clock_drift_mps", "tilt_error")
+               "speed_bias_rate_mps2", "clock_bias_m", "clock_drift_mps", "tilt_north_rad",
+               "tilt_east_rad", "heading_error_rad", "heading_error_rate_radps")
 G_MPS2 = 9.80665
 LAMBDA_L1_M = C_MPS / F_L1_HZ
 
@@ -122,7 +150,16 @@ class TightSettings:
     cn0_ref_dbhz: float = 45.0
     heading_sigma_deg: float = 3.3  # thesis §4.3.5: vehicle filter heading std 3.3°
     heading_tau_s: float = 10.0  # correlation time of the attitude filter's heading error
-    tilt_sigma_deg: float = 1.0  # attitude filter tilt error along the car axis (GM σ)
+    heading_state: bool = True  # estimate the heading error (states 10, 11) from GNSS
+    heading_residual_sigma_deg: float = 1.0  # short-term heading noise left with the state
+    heading_rate_sigma_dps: float = 0.05  # GM σ of the heading drift rate (gyro in-run bias)
+    heading_rate_tau_s: float = 200.0
+    gyro_noise_dps_rthz: float = 0.05  # gyro white noise density (zero-rate update at rest)
+    heading_random_walk_dps_rths: float = 0.02  # heading error random walk (°/√s)
+    heading_course_sigma_deg: float = 3.0  # heading error σ after the GNSS-course initialisation
+    heading_unknown_sigma_deg: float = 30.0  # heading σ before it (uncalibrated car magnetometer)
+    heading_init_speed_mps: float = 4.0  # minimum SPP speed for that initialisation
+    tilt_sigma_deg: float = 2.0  # attitude filter levelling error per NED axis (GM σ)
     tilt_tau_s: float = 200.0  # its correlation time (gyro in-run bias, ErrorModel)
     imu_sync_sigma_s: float = 0.0058
     baro_sigma_m: float = 1.5
@@ -261,29 +298,37 @@ class TightInit:
 
 
 @numba.njit(cache=True)
-def _segment(t, a, u, k, t_from, t_to, v_ins, d_fb, sf, tilt, dp):
+def _segment(t, a, u, k, t_from, t_to, v_ins, d_fb, sf, rho_n, rho_e, head, dp, um):
     """Integrate the closed-loop INS speed and the position increment from ``t_from`` (within
     sample interval ending at index k) to ``t_to``; sample k's acceleration and direction hold
-    over (t[k−1], t[k]]; the direction's down component is corrected by the tilt estimate
-    (``u_D − tilt``, horizontal part rescaled to unit norm). Returns (v_ins, next k, mean
-    corrected direction (3,)); the position increment is summed in dp."""
+    over (t[k−1], t[k]]. The direction's down component is corrected by the car-axis tilt error
+    ``ε = ρ_E·u_N − ρ_N·u_E`` of the attitude filter's levelling error ρ (``u_D − ε``,
+    horizontal part rescaled to unit norm), its heading by the heading error (``ψ − head``), and
+    the acceleration by ``d_fb + g·ε``. Returns (v_ins, next k); the position increment is
+    summed in dp, the mean corrected direction in ``um[0]`` and the mean input direction in
+    ``um[1]``."""
+    ch, sh = math.cos(head), math.sin(head)
     tt = t_from
-    umean = np.zeros(3)
     uc = np.zeros(3)
+    um[:, :] = 0.0
     total = 0.0
     while k < t.size and tt < t_to:
         t_end = min(t[k], t_to)
         dt = t_end - tt
         if dt > 0.0:
-            ud = min(max(u[k, 2] - tilt, -1.0), 1.0)
+            eps = rho_e * u[k, 0] - rho_n * u[k, 1]
+            ud = min(max(u[k, 2] - eps, -1.0), 1.0)
             uh = math.hypot(u[k, 0], u[k, 1])
             sc = math.sqrt(1.0 - ud * ud) / uh if uh > 1e-9 else 0.0
-            uc[0], uc[1], uc[2] = u[k, 0] * sc, u[k, 1] * sc, ud
-            v1 = v_ins + (a[k] - d_fb) * dt
+            uc[0] = (u[k, 0] * ch + u[k, 1] * sh) * sc
+            uc[1] = (u[k, 1] * ch - u[k, 0] * sh) * sc
+            uc[2] = ud
+            v1 = v_ins + (a[k] - d_fb - G_MPS2 * eps) * dt
             vm = 0.5 * (v_ins + v1) / (1.0 + sf)
             for i in range(3):
                 dp[i] += vm * uc[i] * dt
-                umean[i] += uc[i] * dt
+                um[0, i] += uc[i] * dt
+                um[1, i] += u[k, i] * dt
             total += dt
             v_ins = v1
         tt = t_end
@@ -291,15 +336,17 @@ def _segment(t, a, u, k, t_from, t_to, v_ins, d_fb, sf, tilt, dp):
             k += 1
     if total > 0.0:
         for i in range(3):
-            umean[i] /= total
-    return v_ins, k, umean
+            um[0, i] /= total
+            um[1, i] /= total
+    return v_ins, k
 
 
 @numba.njit(cache=True)
-def _predict_nb(x, P, dt, u, prm):
-    """Covariance/mean prediction over ``dt`` (see TightEkf.predict_covariance); ``prm`` from
-    TightEkf._prm. In place."""
-    n = 10
+def _predict_nb(x, P, dt, u, ui, prm):
+    """Covariance/mean prediction over ``dt`` (see TightEkf.predict_covariance) with the mean
+    corrected direction ``u`` and input direction ``ui``; ``prm`` from TightEkf._prm. In
+    place."""
+    n = N_STATES
     phi = np.eye(n)
     q = np.zeros((n, n))
     av = math.exp(-dt / prm[1])
@@ -312,10 +359,25 @@ def _predict_nb(x, P, dt, u, prm):
     phi[5, 6] = prm[5] * (1.0 - ad)
     phi[6, 6] = ad
     phi[7, 8] = dt
+    # levelling error ρ (GM per axis): car-axis tilt error ε = ρ_E u_N − ρ_N u_E leaks
+    # δṗ_D = −v·ε and ḃ = g·ε
     at = math.exp(-dt / prm[17])
-    phi[9, 9] = at
-    phi[2, 9] = -x[3] * prm[17] * (1.0 - at)  # δṗ_D = −v·tilt
-    phi[5, 9] = G_MPS2 * prm[17] * (1.0 - at)  # ḃ = g·tilt (along-track accel leak)
+    ft = prm[17] * (1.0 - at)
+    phi[TILT_N, TILT_N] = at
+    phi[TILT_E, TILT_E] = at
+    phi[2, TILT_N] = x[3] * ui[1] * ft
+    phi[2, TILT_E] = -x[3] * ui[0] * ft
+    phi[5, TILT_N] = -G_MPS2 * ui[1] * ft
+    phi[5, TILT_E] = G_MPS2 * ui[0] * ft
+    # heading error h (ψ_true = ψ_in − h): δṗ_h = v·(u_E, −u_N)·h; ḣ = r (GM rate) + white
+    ah = math.exp(-dt / prm[19])
+    phi[HEAD, HEAD_RATE] = prm[19] * (1.0 - ah)
+    phi[HEAD_RATE, HEAD_RATE] = ah
+    if prm[21] > 0.0:
+        phi[0, HEAD] = x[3] * u[1] * dt
+        phi[1, HEAD] = -x[3] * u[0] * dt
+        phi[0, HEAD_RATE] = 0.5 * x[3] * u[1] * dt * phi[HEAD, HEAD_RATE]
+        phi[1, HEAD_RATE] = -0.5 * x[3] * u[0] * dt * phi[HEAD, HEAD_RATE]
     qv = prm[0] ** 2 * (1.0 - av * av)
     q[3, 3] = qv
     for i in range(3):
@@ -341,11 +403,18 @@ def _predict_nb(x, P, dt, u, prm):
     q[7, 7] = prm[11] * dt + prm[12] * dt * dt + prm[13] * dt ** 3
     q[7, 8] = q[8, 7] = prm[14] * dt * dt
     q[8, 8] = prm[15] * dt
-    q[9, 9] = prm[16] ** 2 * (1.0 - at * at)
+    q[TILT_N, TILT_N] = q[TILT_E, TILT_E] = prm[16] ** 2 * (1.0 - at * at)
+    qh = prm[18] ** 2 * (1.0 - ah * ah)
+    q[HEAD_RATE, HEAD_RATE] = qh
+    q[HEAD, HEAD] = qh * dt * dt / 3.0 + prm[20] ** 2 * dt
+    q[HEAD, HEAD_RATE] = q[HEAD_RATE, HEAD] = qh * dt / 2.0
     x[3] *= av
     x[4] *= asf
     x[7] += x[8] * dt
-    x[9] *= at
+    x[TILT_N] *= at
+    x[TILT_E] *= at
+    x[HEAD] += x[HEAD_RATE] * phi[HEAD, HEAD_RATE]
+    x[HEAD_RATE] *= ah
     P[:, :] = phi @ P @ phi.T + q
 
 
@@ -380,11 +449,15 @@ class TightEkf:
                                                       s.bias_rate_sigma_mps2**2,
                                                       init.sigma_clock_bias_m**2,
                                                       init.sigma_clock_drift_mps**2,
-                                                      math.radians(s.tilt_sigma_deg)**2])
+                                                      math.radians(s.tilt_sigma_deg)**2,
+                                                      math.radians(s.tilt_sigma_deg)**2,
+                                                      math.radians(30.0)**2,
+                                                      math.radians(s.heading_rate_sigma_dps)**2])
         self.v_ins = init.speed_mps  # closed-loop INS speed integrator (m/s)
         self.accel_feedback_mps2 = 0.0  # accumulated bias-rate feedback
         self.speed_correction_mps = 0.0  # accumulated speed-bias feedback (for logging)
         self.accel_now = 0.0
+        self.u_in = np.array([1.0, 0.0, 0.0])  # current input car direction (NED)
         self.gated = 0
         self.divergences = 0
         self.rejected_in_row = 0
@@ -398,21 +471,39 @@ class TightEkf:
                               s.bias_random_walk_mps_rths, s.position_noise_mps,
                               s.vertical_noise_mps, math.radians(s.heading_sigma_deg),
                               s.heading_tau_s, c[0], c[1], c[2], q1[0, 1], q1[1, 1],
-                              math.radians(s.tilt_sigma_deg), s.tilt_tau_s])
+                              math.radians(s.tilt_sigma_deg), s.tilt_tau_s,
+                              math.radians(s.heading_rate_sigma_dps), s.heading_rate_tau_s,
+                              math.radians(s.heading_random_walk_dps_rths), 0.0])
+        self.heading_ready = False  # heading-error state initialised from the GNSS course
+        # unmodelled heading error: unknown (heading_unknown_sigma_deg) until the heading state
+        # is initialised from a GNSS course, when the state is on
+        self.heading_sigma_rad = math.radians(s.heading_unknown_sigma_deg if s.heading_state
+                                              else s.heading_sigma_deg)
+        self._prm[9] = self.heading_sigma_rad
 
     # ---------------------------------------------------------------------------- predict
-    def predict_covariance(self, dt: float, u_mean) -> None:
-        """Propagate over ``dt`` s with the mean car direction ``u_mean`` (NED): Φ from the
-        models of the module docstring (GM, integrated GM, clock), Q their exact discrete
-        covariances (clock: :func:`estimators.gnss.raw_sim.clock_process_noise_s2`)."""
+    def predict_covariance(self, dt: float, u_mean, u_in_mean=None) -> None:
+        """Propagate over ``dt`` s with the mean corrected car direction ``u_mean`` and mean
+        input direction ``u_in_mean`` (NED; default ``u_mean``): Φ from the models of the module
+        docstring (GM, integrated GM, clock), Q their exact discrete covariances (clock:
+        :func:`estimators.gnss.raw_sim.clock_process_noise_s2`)."""
         if dt <= 0.0:
             return
-        _predict_nb(self.x, self.P, float(dt), np.asarray(u_mean, float), self._prm)
+        um = np.asarray(u_mean, float)
+        ui = um if u_in_mean is None else np.asarray(u_in_mean, float)
+        _predict_nb(self.x, self.P, float(dt), um, ui, self._prm)
+
+    def tilt_along(self, u_in) -> float:
+        """Car-axis tilt error ``ε = ρ_E·u_N − ρ_N·u_E`` (rad) for the input direction."""
+        return float(self.x[TILT_E] * u_in[0] - self.x[TILT_N] * u_in[1])
 
     # ---------------------------------------------------------------------------- updates
-    def _update(self, z, h, H, R, gate=True, gnss=False) -> np.ndarray:
+    def _update(self, z, h, H, R, gate=True, gnss=False, groups=None) -> np.ndarray:
         """Batch update; rows failing the innovation gate are dropped. Returns the used mask.
-        ``gnss``: a GNSS epoch (counts towards ``max_rejected_in_row``)."""
+        ``gnss``: a GNSS epoch (counts towards ``max_rejected_in_row``); ``groups`` (rows,) the
+        measurement type of each row (pseudorange/Doppler): the divergence test below also runs
+        per type, so that a filter whose position has diverged while its speed agrees with the
+        Dopplers is recognised (all pseudoranges gated, Dopplers accepted)."""
         z, h, H, R = np.atleast_1d(z), np.atleast_1d(h), np.atleast_2d(H), np.atleast_1d(R)
         nu = z - h
         PHt = self.P @ H.T
@@ -435,6 +526,17 @@ class TightEkf:
                 PHt = self.P @ H.T
                 self.divergences += 1
                 self.rejected_in_row = 0
+            elif groups is not None:
+                for g in np.unique(groups):
+                    m = groups == g
+                    if m.sum() >= 3 and used[m].sum() < 0.5 * m.sum():
+                        used[m] = True
+                        factor = float(np.median(nu[m] ** 2 / S_diag[m]))
+                        self.P[0:9, :] *= math.sqrt(factor)
+                        self.P[:, 0:9] *= math.sqrt(factor)
+                        PHt = self.P @ H.T
+                        S_diag = np.einsum("ij,ji->i", H, PHt) + R
+                        self.divergences += 1
             self.gated += int(np.count_nonzero(~used))
         if not used.any():
             return used
@@ -450,7 +552,7 @@ class TightEkf:
     @property
     def accel_correction_mps2(self) -> float:
         """Total along-track acceleration correction: bias-rate feedback + g·tilt."""
-        return self.accel_feedback_mps2 + G_MPS2 * self.x[TILT]
+        return self.accel_feedback_mps2 + G_MPS2 * self.tilt_along(self.u_in)
 
     def _feedback(self) -> None:
         """Closed loop: speed bias into the INS speed, bias rate into its acceleration."""
@@ -459,6 +561,35 @@ class TightEkf:
         self.x[BIAS] = 0.0
         self.accel_feedback_mps2 += self.x[BIAS_RATE]
         self.x[BIAS_RATE] = 0.0
+
+    def init_heading(self, heading_in_rad: float, course_rad: float) -> None:
+        """Initialise the heading-error state from a GNSS course (SPP velocity while moving):
+        ``h = ψ_in − course``, σ ``heading_course_sigma_deg``; from then on h is estimated
+        (Dopplers, pseudorange positions) and only the residual heading noise is modelled."""
+        s = self.settings
+        self.x[HEAD] = (heading_in_rad - course_rad + math.pi) % (2.0 * math.pi) - math.pi
+        self.x[HEAD_RATE] = 0.0
+        self.P[HEAD, :] = 0.0
+        self.P[:, HEAD] = 0.0
+        self.P[HEAD_RATE, :] = 0.0
+        self.P[:, HEAD_RATE] = 0.0
+        self.P[HEAD, HEAD] = math.radians(s.heading_course_sigma_deg) ** 2
+        self.P[HEAD_RATE, HEAD_RATE] = math.radians(s.heading_rate_sigma_dps) ** 2
+        self.heading_ready = True
+        self.heading_sigma_rad = math.radians(s.heading_residual_sigma_deg)
+        self._prm[9] = self.heading_sigma_rad
+        self._prm[21] = 1.0
+
+    def update_zaru(self, heading_rate_in_radps: float, dt: float) -> None:
+        """Zero angular-rate update at rest: the input heading's rate over ``dt`` is the heading
+        error rate, ``ψ̇_in = r`` (the car does not turn), σ = gyro noise density / √dt."""
+        if not self.heading_ready or dt <= 0.0:
+            return
+        H = np.zeros(N_STATES)
+        H[HEAD_RATE] = 1.0
+        r = math.radians(self.settings.gyro_noise_dps_rthz) ** 2 / dt
+        _scalar_update_nb(self.x, self.P, H, heading_rate_in_radps - self.x[HEAD_RATE], r)
+        self._feedback()
 
     def update_ins_speed(self) -> None:
         x = self.x
@@ -551,12 +682,20 @@ class TightEkf:
                      - C_MPS * epoch.sat_clock_drift_sps[sel])
                 sig_hz = pseudorange_sigma_m(cn0, s.doppler_sigma_hz, s.cn0_ref_dbhz)
                 dalpha = np.cos(el) * cth * np.abs(np.sin(az - heading_rad))
-                model = v * dalpha * math.radians(s.heading_sigma_deg)
+                # with fewer than 3 Dopplers (v, h, cd) are not separable from the set: the
+                # heading error is then a consider parameter (its σ as model noise), not updated
+                head_upd = self.heading_ready and int(dop_ok.sum()) >= 3
+                sig_head = (math.hypot(self.heading_sigma_rad, math.sqrt(self.P[HEAD, HEAD]))
+                            if self.heading_ready and not head_upd else self.heading_sigma_rad)
+                model = v * dalpha * sig_head
                 for i in np.flatnonzero(dop_ok):
                     H = np.zeros(N_STATES)
                     H[V_AT] = alpha[i]
                     H[CLK_DRIFT] = -1.0
-                    H[TILT] = -e_ned[i, 2] * v
+                    H[TILT_N] = e_ned[i, 2] * v * self.u_in[1]  # ∂/∂ε = −e_D v
+                    H[TILT_E] = -e_ned[i, 2] * v * self.u_in[0]
+                    if head_upd:  # ∂(α v)/∂h = v·(e_N u_E − e_E u_N)
+                        H[HEAD] = v * (e_ned[i, 0] * u[1] - e_ned[i, 1] * u[0])
                     rows_z.append(z[i])
                     rows_h.append(alpha[i] * v - self.x[CLK_DRIFT])
                     rows_H.append(H)
@@ -565,9 +704,9 @@ class TightEkf:
                     kinds.append(1)
         if rows_z:
             gated0 = self.gated
-            used = self._update(np.array(rows_z), np.array(rows_h), np.array(rows_H),
-                                np.array(rows_R), gnss=True)
             kinds = np.array(kinds)
+            used = self._update(np.array(rows_z), np.array(rows_h), np.array(rows_H),
+                                np.array(rows_R), gnss=True, groups=kinds)
             info["n_pr"] = int(np.count_nonzero(used & (kinds == 0)))
             info["n_dop"] = int(np.count_nonzero(used & (kinds == 1)))
             info["n_gated"] = self.gated - gated0
@@ -577,8 +716,9 @@ class TightEkf:
 class TightResult(NamedTuple):
     """Batch output. Filter samples (M,) at ``ins_speed_rate_hz``: ``t_s``, ``lat_rad``,
     ``lon_rad``, ``height_m``, ``pos_ned_m`` (M, 3), ``speed_mps`` (estimated true along-track
-    speed), ``ins_speed_mps`` (closed-loop INS speed before correction by sf), ``state`` (M, 9),
-    ``sigma`` (M, 9) √diag P. Per GNSS epoch (K,): ``epoch_t_s``, ``n_selected``, ``n_pr``,
+    speed), ``ins_speed_mps`` (closed-loop INS speed before correction by sf), ``state`` (M, 13),
+    ``sigma`` (M, 13) √diag P, ``tilt_along_rad`` (M,) the car-axis tilt correction ε.
+    Per GNSS epoch (K,): ``epoch_t_s``, ``n_selected``, ``n_pr``,
     ``n_dop``, ``geometry_ok``, ``alpha_spread``, ``n_gated``; ``baro_used`` count;
     ``accel_correction_mps2`` (M,) the accumulated bias-rate feedback (the estimated along-track
     acceleration error: accelerometer bias + g·pitch error of the attitude filter)."""
@@ -601,15 +741,19 @@ class TightResult(NamedTuple):
     n_gated: np.ndarray
     baro_used: int
     accel_correction_mps2: np.ndarray
+    tilt_along_rad: np.ndarray
 
 
 def run_tight_ekf(t_s, inputs: AlongTrackInputs, epochs: list[GnssEpoch], selected_prns,
                   settings: TightSettings, origin_lla, init: TightInit, t_start_s: float,
-                  baro_t_s=None, baro_height_m=None, at_rest=None) -> TightResult:
+                  baro_t_s=None, baro_height_m=None, at_rest=None,
+                  course_rad=None) -> TightResult:
     """Batch filter from ``t_start_s`` (the IMU-time instant of ``init``) over the IMU samples
     ``t_s`` with the along-track ``inputs``; ``epochs[k]`` uses ``selected_prns[k]``; barometric
     heights (calibrated, m) at ``baro_t_s`` when given; ``at_rest`` (N,) bool on the IMU samples
-    enables the zero-velocity update at the filter steps that end at rest."""
+    enables the zero-velocity update at the filter steps that end at rest; ``course_rad`` (K,)
+    the GNSS course over ground per epoch (NaN when unknown or slower than
+    ``heading_init_speed_mps``): the first one initialises the heading-error state."""
     s = settings
     t = np.ascontiguousarray(t_s, float)
     a = np.ascontiguousarray(inputs.accel_along_mps2, float)
@@ -620,6 +764,8 @@ def run_tight_ekf(t_s, inputs: AlongTrackInputs, epochs: list[GnssEpoch], select
     step = 1.0 / s.ins_speed_rate_hz
     use_pr = s.measurements == "doppler+pseudorange"
     ep_t = np.array([e.t_tag_s for e in epochs], float)
+    course = (np.asarray(course_rad, float) if course_rad is not None and s.heading_state
+              else np.full(len(epochs), np.nan))
     order = np.argsort(ep_t, kind="stable")
     baro_t = np.asarray(baro_t_s, float) if baro_t_s is not None else np.zeros(0)
     baro_h = np.asarray(baro_height_m, float) if baro_height_m is not None else np.zeros(0)
@@ -630,6 +776,7 @@ def run_tight_ekf(t_s, inputs: AlongTrackInputs, epochs: list[GnssEpoch], select
     out_sig = np.full((n_out, N_STATES), np.nan)
     out_vins = np.full(n_out, np.nan)
     out_acc = np.full(n_out, np.nan)
+    out_tilt = np.full(n_out, np.nan)
     kk = len(epochs)
     e_sel, e_pr, e_dop, e_ok, e_spread, e_gate = (np.zeros(kk, int), np.zeros(kk, int),
                                                   np.zeros(kk, int), np.zeros(kk, bool),
@@ -640,6 +787,8 @@ def run_tight_ekf(t_s, inputs: AlongTrackInputs, epochs: list[GnssEpoch], select
     ib = int(np.searchsorted(baro_t, t_start_s, side="right"))
     baro_used = 0
     dp = np.zeros(3)
+    um = np.zeros((2, 3))
+    psi_prev, t_prev = None, t_start_s
     for j in range(n_out):
         t_next = t_start_s + (j + 1) * step if j + 1 < n_out else t_end
         while True:
@@ -648,13 +797,14 @@ def run_tight_ekf(t_s, inputs: AlongTrackInputs, epochs: list[GnssEpoch], select
             t_baro = baro_t[ib] if ib < baro_t.size else math.inf
             t_ev = min(t_gnss, t_baro, t_next)
             dp[:] = 0.0
-            v_ins, k_new, umean = _segment(t, a, u, k, tt, t_ev, ekf.v_ins,
-                                           ekf.accel_correction_mps2, ekf.x[SF], ekf.x[TILT],
-                                           dp)
+            v_ins, k_new = _segment(t, a, u, k, tt, t_ev, ekf.v_ins, ekf.accel_feedback_mps2,
+                                    ekf.x[SF], ekf.x[TILT_N], ekf.x[TILT_E], ekf.x[HEAD], dp,
+                                    um)
+            ekf.u_in = u[min(k, t.size - 1)]
             ekf.accel_now = a[min(k, t.size - 1)] - ekf.accel_correction_mps2
             ekf.v_ins = v_ins
             ekf.x[0:3] += dp
-            ekf.predict_covariance(t_ev - tt, umean)
+            ekf.predict_covariance(t_ev - tt, um[0], um[1])
             k, tt = k_new, t_ev
             if t_ev == t_next:
                 break
@@ -662,8 +812,12 @@ def run_tight_ekf(t_s, inputs: AlongTrackInputs, epochs: list[GnssEpoch], select
             if t_ev == t_gnss:
                 ei = order[ie]
                 ie += 1
-                pitch = math.asin(max(-1.0, min(1.0, ekf.x[TILT] - u[kidx, 2])))
+                ekf.u_in = u[kidx]
+                pitch = math.asin(max(-1.0, min(1.0, ekf.tilt_along(u[kidx]) - u[kidx, 2])))
                 heading = math.atan2(u[kidx, 1], u[kidx, 0])
+                if not ekf.heading_ready and np.isfinite(course[ei]):
+                    ekf.init_heading(heading, float(course[ei]))
+                heading -= ekf.x[HEAD]
                 info = ekf.update_gnss(epochs[ei], selected_prns[ei], pitch, heading, use_pr)
                 e_sel[ei], e_pr[ei], e_dop[ei] = info["n_selected"], info["n_pr"], info["n_dop"]
                 e_ok[ei], e_spread[ei] = info["geometry_ok"], info["alpha_spread"]
@@ -672,18 +826,25 @@ def run_tight_ekf(t_s, inputs: AlongTrackInputs, epochs: list[GnssEpoch], select
                 if np.isfinite(baro_h[ib]):
                     baro_used += int(ekf.update_baro(baro_h[ib]))
                 ib += 1
-        if rest[min(max(k - 1, 0), t.size - 1)]:
+        kr = min(max(k - 1, 0), t.size - 1)
+        psi_now = math.atan2(u[kr, 1], u[kr, 0])
+        if rest[kr]:
             ekf.update_zupt()
+            if psi_prev is not None:
+                dpsi = (psi_now - psi_prev + math.pi) % (2.0 * math.pi) - math.pi
+                ekf.update_zaru(dpsi / (tt - t_prev), tt - t_prev)
+        psi_prev, t_prev = psi_now, tt
         ekf.update_ins_speed()
         out_t[j] = tt
         out_x[j] = ekf.x
         out_sig[j] = np.sqrt(np.maximum(np.diag(ekf.P), 0.0))
         out_vins[j] = ekf.v_ins
         out_acc[j] = ekf.accel_correction_mps2
+        out_tilt[j] = ekf.tilt_along(ekf.u_in)
     lat, lon, h = ned_to_geodetic(out_x[:, 0:3], *ekf.origin)
     return TightResult(out_t, lat, lon, h, out_x[:, 0:3], out_x[:, V_AT], out_vins, out_x,
                        out_sig, ep_t, e_sel, e_pr, e_dop, e_ok, e_spread, e_gate, baro_used,
-                       out_acc)
+                       out_acc, out_tilt)
 
 
 @dataclass

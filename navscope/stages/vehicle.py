@@ -18,7 +18,12 @@ Pipeline (:func:`run_vehicle_navigation`, nothing reads ``/truth/*``):
    GNSS fixes, the initialisation (first fix with ≥ 4 satellites after the attitude init), the
    IMU-to-car misalignment (GNSS velocity direction in IMU axes while moving straight, first
    ``misalignment_epochs`` usable epochs, then fixed — a mounting constant) and the barometer
-   calibration (median of SPP − baro height over the first ``baro_calibration_s`` of fixes);
+   calibration (median of SPP − baro height over the first ``baro_calibration_s`` of fixes).
+   The misalignment's azimuth comes from the accelerations
+   (:func:`estimators.ins.along_track.mounting_azimuth`: levelled specific force vs the GNSS
+   speed change and speed × yaw rate, cumulative from the first GNSS epochs, causal), because
+   the velocity-direction estimate absorbs the attitude filter's heading error into the body
+   axis; the SPP course while moving straight initialises the tight EKF's heading-error state;
 3. along-track INS inputs (eq. 6.7–6.10) with the car axis, the satellite selection, the tight EKF
    (:func:`estimators.ins.tight_ekf.run_tight_ekf`, ZUPT at the attitude filter's rest flags, else
    :func:`estimators.attitude.strapdown.detect_rest`) with and without baro, the loose EKF
@@ -48,6 +53,7 @@ from estimators.ins import tight_ekf as te
 from estimators.ins.along_track import (
     MisalignmentEstimator,
     integrate_along_track,
+    mounting_azimuth,
 )
 from estimators.sim.baro_model import standard_height_m
 from navscope.pipeline import Block
@@ -206,15 +212,34 @@ def run_vehicle_navigation(imu_t_s, gyro_frd_radps, accel_frd_mps2, raw: dict, e
                 and mis.ready:
             axis_t.append(float(spp.t_s[k]))
             axis_v.append(mis.car_axis.copy())
-    axis_idx = np.searchsorted(np.asarray(axis_t), t, side="right") - 1
-    axes = np.asarray(axis_v)[axis_idx]
-    mis_deg = (math.degrees(mis.azimuth_rad), math.degrees(mis.elevation_rad))
+    # the azimuth from the velocity direction absorbs the attitude filter's heading error (tens
+    # of degrees with an uncalibrated car magnetometer), which then leaks the centripetal
+    # acceleration into axis·f: take the azimuth from the accelerations instead (heading-free)
+    spd = np.linalg.norm(spp.vel_ned_mps, axis=1)
+    after = spp.t_s >= t[k_att]
+    qv = np.where(valid_q[:, None], q, np.array([1.0, 0, 0, 0]))
+    mount = mounting_azimuth(t, qv, gyro, accel, spp.t_s[after], spd[after])
+    axis_t = np.asarray(axis_t)
+    elev = np.array([math.asin(-float(np.clip(a[2], -1, 1))) for a in axis_v])
+    az_t = np.concatenate([[-np.inf], mount.t_s[mount.ready]])
+    az_v = np.concatenate([[0.0], mount.azimuth_rad[mount.ready]])
+    az_i = np.searchsorted(az_t, t, side="right") - 1
+    el_i = np.searchsorted(axis_t, t, side="right") - 1
+    ce = np.cos(elev[el_i])
+    axes = np.column_stack([ce * np.cos(az_v[az_i]), ce * np.sin(az_v[az_i]),
+                            -np.sin(elev[el_i])])
+    mis_deg = (math.degrees(az_v[-1]), math.degrees(elev[-1]))
     events.append((axis_t[-1] if len(axis_t) > 1 else t_init,
-                   f"vehicle: IMU-to-car misalignment azimuth {mis_deg[0]:.2f}°, elevation "
-                   f"{mis_deg[1]:.2f}° from {mis.epochs_used} GNSS epochs", "INFO"))
+                   f"vehicle: IMU-to-car misalignment azimuth {mis_deg[0]:.2f}° (acceleration "
+                   f"fit over {int(mount.ready.sum())} GNSS epochs), elevation {mis_deg[1]:.2f}° "
+                   f"from {mis.epochs_used} GNSS epochs", "INFO"))
     g = float(normal_gravity_mps2(origin[0], origin[2]))
     qq = np.where(valid_q[:, None], q, np.array([1.0, 0, 0, 0]))
     inputs = _inputs_with_axes(qq, accel, g, axes)
+    if at_rest is None:
+        at_rest = detect_rest(t, gyro, accel, gravity_mps2=g)
+    inputs = _gyro_heading(inputs, t, qq, gyro, np.asarray(at_rest, bool),
+                           int(np.searchsorted(t, t_init)), origin[0])
     # satellites
     epochs = te.prepare_epochs(ephemerides, raw["t_tag_s"], raw["week"], raw["tow_s"], raw["prn"],
                                raw["pseudorange_m"], raw["doppler_hz"], raw["cn0_dbhz"])
@@ -243,12 +268,18 @@ def run_vehicle_navigation(imu_t_s, gyro_frd_radps, accel_frd_mps2, raw: dict, e
                                    f"(offset {cal.offset_m:.1f} m)", "INFO"))
     if at_rest is None:
         at_rest = detect_rest(t, gyro, accel, gravity_mps2=g)
+    # GNSS course over ground (≥ 4 satellites, moving, not turning): initialises the tight
+    # EKF's heading-error state
+    j_ep = np.minimum(np.searchsorted(t, spp.t_s), t.size - 1)
+    straight = np.abs(yaw_rate[j_ep]) <= math.radians(3.0)
+    course = np.where((spd >= tset.heading_init_speed_mps) & straight & (spp.num_used >= 4),
+                      np.arctan2(spp.vel_ned_mps[:, 1], spp.vel_ned_mps[:, 0]), np.nan)
     tight_nobaro = te.run_tight_ekf(t, inputs, epochs, selected, tset, origin, init, t_init,
-                                    at_rest=at_rest)
+                                    at_rest=at_rest, course_rad=course)
     tight = tight_nobaro
     if s.baro and baro_h is not None:
         tight = te.run_tight_ekf(t, inputs, epochs, selected, tset, origin, init, t_init,
-                                 baro_h[0], baro_h[1], at_rest=at_rest)
+                                 baro_h[0], baro_h[1], at_rest=at_rest, course_rad=course)
     # standalone along-track INS
     k0 = int(np.searchsorted(t, t_init))
     v_ins, p_ins = integrate_along_track(t[k0:], inputs.accel_along_mps2[k0:],
@@ -270,6 +301,32 @@ def _inputs_with_axes(q, accel, g, axes):
 
     return AlongTrackInputs(np.arcsin(np.clip(-u[:, 2], -1, 1)), np.arctan2(u[:, 1], u[:, 0]), a,
                             u)
+
+
+def _gyro_heading(inp, t, q, gyro, rest, k0, lat_rad):
+    """Car heading from the gyro instead of the attitude filter's (magnetometer-aided) heading,
+    whose corrections jump by tens of degrees in a car: ``ψ(t) = ψ_att(t_k0) + ∫ ω_ψ dt`` with
+    ``ω_ψ = (R_b2n·ω)_D − b`` (vertical rate through the filter's tilt), ``b`` the mean vertical
+    rate over the rest before ``k0`` (initial alignment: turn-on bias and Earth rate), else
+    ``−Ω_ie·sin φ``. The residual in-run bias is the tight EKF's heading-error rate state
+    (zero-rate updates at rest); pitch and the along-track acceleration are unchanged."""
+    from estimators.ins.along_track import AlongTrackInputs
+
+    rot = quat_to_rotmat(q)
+    w_d = np.einsum("nj,nj->n", rot[:, 2, :], gyro)
+    r0 = rest[:k0 + 1]
+    b = (float(np.mean(w_d[:k0 + 1][r0])) if r0.sum() > 50
+         else -7.2921151467e-5 * math.sin(lat_rad))
+    dt = np.diff(t, prepend=t[0])
+    psi = np.unwrap(inp.heading_rad.copy())
+    k0 = min(max(k0, 0), t.size - 1)
+    psi[k0:] = psi[k0] + np.cumsum(np.where(np.arange(k0, t.size) > k0,
+                                            (w_d[k0:] - b) * dt[k0:], 0.0))
+    u = inp.dir_ned
+    uh = np.hypot(u[:, 0], u[:, 1])
+    u_new = np.column_stack([uh * np.cos(psi), uh * np.sin(psi), u[:, 2]])
+    return AlongTrackInputs(inp.pitch_rad, np.arctan2(u_new[:, 1], u_new[:, 0]),
+                            inp.accel_along_mps2, u_new)
 
 
 def _baro_1hz(t, h):
@@ -430,7 +487,7 @@ class VehicleStage:
         sink.scalars("/vehicle/speed_scale_factor", ns(tr.t_s[ok]), tr.state[ok, te.SF])
         sink.scalars("/vehicle/clock_drift_mps", ns(tr.t_s[ok]), tr.state[ok, te.CLK_DRIFT])
         sink.scalars("/vehicle/tilt_correction_deg", ns(tr.t_s[ok]),
-                     np.degrees(tr.state[ok, te.TILT]))
+                     np.degrees(tr.tilt_along_rad[ok]))
         sink.scalars("/vehicle/accel_correction_mps2", ns(tr.t_s[ok]),
                      tr.accel_correction_mps2[ok])
         sink.scalars("/vehicle/sigma_horizontal_m", ns(tr.t_s[ok]),
