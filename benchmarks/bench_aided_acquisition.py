@@ -57,11 +57,20 @@ def show(title: str, m: dict, tif) -> None:
     print(f"  cells {m['cell_reduction_factor']:.1f}x fewer, computation "
           f"{m['time_reduction_factor']:.1f}x less CPU ({m['time_reduction_factor_wall']:.1f}x "
           f"wall); detection agreement {m['detection_agreement']:.2f}")
+    if "target_detection_agreement" in m:  # scored against /truth/if (docs/aiding.md)
+        print(f"  target PRN {int(m['target_prn']):02d} ({m['target_cn0_dbhz']:.0f} dB-Hz) "
+              f"agreement {m['target_detection_agreement']:.0f}; correct unaided "
+              f"{int(m['correct_unaided'])}, aided {int(m['correct_aided'])}; disagreements "
+              f"with the aided search right {int(m['disagreements_aided_right'])}, wrong "
+              f"{int(m['disagreements_aided_wrong'])}")
     for p, c in sorted(zip(tif.prn, tif.cn0_dbhz, strict=True), key=lambda x: -x[1]):
         key = f"prn{int(p):02d}/detected_"
         if key + "aided" in m:
+            thr = f"prn{int(p):02d}/threshold_"
             print(f"  PRN {int(p):02d} {c:4.0f} dB-Hz: unaided {int(m[key + 'unaided'])}, "
-                  f"aided {int(m[key + 'aided'])}")
+                  f"aided {int(m[key + 'aided'])}; threshold unaided "
+                  f"{m.get(thr + 'unaided', float('nan')):.1f}, aided "
+                  f"{m.get(thr + 'aided', float('nan')):.1f}")
 
 
 def main(argv=None) -> None:

@@ -5,7 +5,8 @@ Run: ``python benchmarks/report_aiding.py [--seed N] [--duration S] [--out DIR] 
 Prints: pocket-walk p95 user-Doppler error (mean-motion and instantaneous references),
 availability, bins; the same with gyro-only device heading (``pns.heading_source=gyro``);
 two-satellite p95 / availability; urban-drive two-satellite p95 / availability with the
-geometry criterion on and off; bins per Tp with and without sensors. ``--real``: the real walk
+geometry criterion on (with and without the LO/IMU hold of rejected epochs) and off; bins per
+Tp with and without sensors. ``--real``: the real walk
 ``../shared/data/rtklibexplorer-gnss-imu/walk_0827`` (imported with ``navscope import``; skipped
 when absent): each GPS satellite's Doppler predicted from ephemeris at the fix position, the
 IMU-derived user motion (PNS speed along the walking direction) and the receiver clock drift of
@@ -30,12 +31,24 @@ from navscope.stages.pns import PnsStage
 from navscope.stages.spp import SppStage
 
 REAL_WALK = Path(__file__).resolve().parents[2] / "shared/data/rtklibexplorer-gnss-imu/walk_0827"
-STAGES = [AttitudeStage, SppStage, PnsStage, AidingStage]  # run order of navscope.stages.ALL
+STAGES = [SppStage, AttitudeStage, PnsStage, AidingStage]  # run order of navscope.stages.ALL
 
 KEYS = ["user_doppler_err_p95_hz", "user_doppler_err_inst_p95_hz", "user_doppler_err_max_hz",
         "availability", "bins_unaided", "bins_motion", "bins_aided", "two_sat_err_p95_hz",
         "two_sat_err_p99_hz", "two_sat_err_max_hz",
-        "two_sat_availability", "two_sat_speed_err_p95_mps", "two_sat_lo_err_p95_hz"]
+        "two_sat_availability", "two_sat_pair_availability", "two_sat_held_fraction",
+        "two_sat_held_err_p95_hz", "two_sat_held_speed_err_p95_mps",
+        "two_sat_speed_err_p95_mps", "two_sat_lo_err_p95_hz"]
+
+
+def _number(text: str):
+    """``text`` as an int or float when it is one (the settings are typed), else unchanged."""
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
 
 
 def run(rec: Path, out: Path, extra=()) -> dict:
@@ -43,7 +56,8 @@ def run(rec: Path, out: Path, extra=()) -> dict:
     for e in extra:
         key, value = e.split("=", 1)
         sec, field = key.split(".")
-        overrides.setdefault(sec, {})[field] = {"true": True, "false": False}.get(value, value)
+        overrides.setdefault(sec, {})[field] = {"true": True, "false": False}.get(
+            value, _number(value))
     sink = MetricSink()
     Pipeline(STAGES, overrides).run([load(open_recording(rec))], sink)
     return {k: sink.metrics[f"/metrics/aiding/{k}"] for k in KEYS
@@ -162,6 +176,9 @@ def main(argv=None) -> None:
     if not drive.exists():
         cli(["simulate", "urban-drive", "-o", str(drive), "--seed", str(a.seed), *dur])
     show("urban-drive, geometry criterion on", run(drive, out / "drive.rrd"))
+    show("urban-drive, criterion on, no LO/IMU hold (the pair alone)",
+         run(drive, out / "drive_nohold.rrd", ["aiding.lo_hold=false",
+                                               "aiding.imu_hold_max_s=0"]))
     show("urban-drive, geometry criterion off",
          run(drive, out / "drive_off.rrd", ["aiding.geometry_criterion=false"]))
     show("urban-drive, two strongest satellites, criterion on",

@@ -111,3 +111,25 @@ def test_aided_search_on_walking_scenario(aided_run):
         got = m(f"prn{weak:02d}/code_phase_chips_{tag}")
         assert abs((got - chips + 511.5) % 1023 - 511.5) <= 1.0
         assert abs(m(f"prn{weak:02d}/doppler_hz_{tag}") - f_total) <= 25.0
+
+
+def test_aided_search_scored_against_truth(aided_run):
+    """Both searches scored on /truth/if: the target is the 22 dB-Hz satellite, both detect it
+    at its code phase; the visible satellite with no signal is correctly not detected."""
+    data, tif, weak, absent = aided_run
+
+    def m(name):
+        return float(data.series(f"/metrics/aiding/{name}").values[-1])
+
+    assert m("target_prn") == weak and m("target_cn0_dbhz") == pytest.approx(22.0, abs=0.5)
+    assert m("target_detection_agreement") == 1.0
+    for tag in ("aided", "unaided"):
+        assert m(f"prn{weak:02d}/correct_{tag}") == 1.0
+        assert m(f"prn{absent:02d}/correct_{tag}") == 1.0
+        assert m(f"correct_{tag}") == 3.0
+        # the aided grid is 21x smaller: a lower threshold for the same grid false-alarm rate
+        assert m(f"prn{weak:02d}/metric_{tag}") > m(f"prn{weak:02d}/threshold_{tag}")
+    assert m(f"prn{absent:02d}/signal_present") == 0.0
+    assert m(f"prn{weak:02d}/signal_present") == 1.0
+    assert m(f"prn{weak:02d}/threshold_aided") < m(f"prn{weak:02d}/threshold_unaided")
+    assert m("disagreements_aided_wrong") == 0.0 and m("disagreements_aided_right") == 0.0

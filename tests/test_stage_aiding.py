@@ -81,6 +81,12 @@ def test_urban_drive_two_satellite_method(drive):
     assert metric(drive, "two_sat_err_p95_hz") <= 15.0
     assert metric(drive, "two_sat_availability") >= 0.95
     assert metric(drive, "two_sat_speed_err_p95_mps") <= 3.0
+    # rejected pairs solved by the rest / LO / IMU holds (docs/aiding.md): the pair alone is
+    # reported, the held epochs are the difference
+    pair, held = metric(drive, "two_sat_pair_availability"), metric(drive, "two_sat_held_fraction")
+    assert pair <= metric(drive, "two_sat_availability")
+    assert metric(drive, "two_sat_availability") - pair == pytest.approx(held)
+    assert "/aiding/two_sat/held" in drive.entities
     # a car is a vehicle (±250 Hz), not an idle pedestrian (±14 Hz), and has no sensor
     # prediction (no speed model): before, a zero prediction with a 52 Hz p95 error
     assert metric(drive, "bins_motion") == 20

@@ -125,3 +125,87 @@ def test_motion_class_tells_a_smooth_car_from_an_idle_pedestrian():
     assert (walk[300:] == ud.MOTION_WALKING).all()
     stopped = ud.classify_motion(car, fs, np.zeros(n))  # a pedestrian at rest stays idle
     assert (stopped[300:] == idle).all()
+
+
+def test_lo_hold_gives_the_speed_the_rejected_pair_cannot():
+    """Two satellites nearly symmetric about the direction of motion (|α1 − α2| = 0.05: the
+    criterion rejects the pair) but both well projected (α ≈ −0.7): with the LO known from a
+    previous solution the speed is one unknown; an LO error δ becomes α_j·ᾱ/mean(α²)·δ ≈ δ on
+    these satellites and the speed error is δ·ᾱ/(k·mean(α²))."""
+    alpha = np.array([-0.70, -0.75])
+    v_true, lo_true = 12.5, -261.0
+    resid = lo_true + ud.HZ_PER_MPS * v_true * alpha
+    pair = ud.two_satellite_solve(resid, alpha, 0.2)
+    assert not pair.ok and pair.method == "pair"
+    sol = ud.two_satellite_solve_lo(resid, alpha, lo_true, 1.0, 0.2, rejected=pair)
+    assert sol.ok and sol.held and sol.method == "lo_hold"
+    assert sol.speed_mps == pytest.approx(v_true) and sol.pair == pair.pair
+    off = ud.two_satellite_solve_lo(resid, alpha, lo_true - 5.0, 3.0, 0.2)
+    gain = alpha.mean() / np.mean(alpha**2)
+    assert off.speed_mps - v_true == pytest.approx(5.0 * gain / ud.HZ_PER_MPS)
+    err = ud.two_satellite_predict(off, alpha) - ud.HZ_PER_MPS * v_true * alpha
+    assert np.allclose(err, 5.0 * alpha * gain) and np.all(np.abs(err - 5.0) < 0.2)
+    # every projection small (the car perpendicular to both lines of sight): not observable
+    small = np.array([0.10, 0.04])
+    r2 = lo_true + ud.HZ_PER_MPS * v_true * small
+    assert not ud.two_satellite_solve_lo(r2, small, lo_true, 1.0, 0.2).ok
+    assert not ud.two_satellite_solve_lo(resid, alpha, math.nan).ok  # no LO yet
+
+
+def test_lo_tracker_random_walk_and_fusion():
+    """LO Doppler as a random walk: 1σ² = σ0² + q·Δt; a fused measurement lowers it; the TCXO
+    constant is f_L1·sqrt(2π²·h₋₂) with Brown & Hwang's h₋₂ = 2e-20 (≈ 0.99 Hz/√s)."""
+    assert ud.TCXO_LO_RANDOM_WALK_HZ == pytest.approx(0.990, abs=1e-3)
+    lo = ud.LoTracker(1.0)
+    assert lo.predict(0.0) == (pytest.approx(math.nan, nan_ok=True), math.inf)
+    lo.update(10.0, -250.0, 0.5)
+    assert lo.predict(10.0) == (-250.0, pytest.approx(0.5))
+    assert lo.predict(35.0)[1] == pytest.approx(math.sqrt(0.25 + 25.0))
+    lo.update(35.0, -256.0, math.sqrt(25.25))  # equal variances: the mean
+    f, sd = lo.predict(35.0)
+    assert f == pytest.approx(-253.0) and sd == pytest.approx(math.sqrt(25.25 / 2))
+    lo.update(36.0, math.nan, 1.0)  # ignored
+    assert lo.predict(36.0)[0] == pytest.approx(-253.0)
+
+
+def test_two_satellite_lo_sigma_matches_monte_carlo():
+    alpha = np.array([0.6, -0.1])
+    sol = ud.two_satellite_solve(np.zeros(2), alpha)
+    rng = np.random.default_rng(2)
+    e = rng.standard_normal((20000, 2))
+    lo = np.array([ud.two_satellite_solve(x, alpha).lo_hz for x in e[:2000]])
+    assert np.std(lo) == pytest.approx(ud.two_satellite_lo_sigma_hz(sol, alpha, 1.0), rel=0.05)
+
+
+def test_imu_speed_carry_rest_restart_and_turn_gate():
+    """The vehicle IMU hold (navscope.stages.aiding._ImuSpeed): the along-track acceleration
+    less its offset at the latest rest carries the last Doppler speed; a rest restarts it at
+    zero (only when the carried speed is small); nothing is carried through a turn or before the
+    car direction is calibrated, or past the maximum age."""
+    from navscope.stages.aiding import _ImuSpeed
+
+    fs, bias = 100.0, 0.3  # m/s² offset of the along-track acceleration (bias + pitch error)
+    t = np.arange(0, 120 * fs) / fs
+    t_ns = (t * 1e9).astype(np.int64)
+    true_acc = np.where((t >= 20) & (t < 30), 1.0, 0.0) - np.where((t >= 60) & (t < 70), 1.0, 0)
+    speed_true = np.concatenate([[0.0], np.cumsum(true_acc[1:] / fs)])  # 0 → 10 → 0 m/s
+    rest = speed_true < 1e-9
+    heading = np.where(t < 100, 30.0, 30.0 + 5.0 * (t - 100))  # a turn from t = 100 s
+    calibrated = t >= 5
+    imu = _ImuSpeed(t_ns, true_acc + bias, rest, calibrated, heading)
+    s = 1_000_000_000
+    assert math.isnan(imu.speed(40 * s, 30.0))  # no Doppler speed yet
+    imu.set(40 * s, 10.0)
+    assert imu.speed(55 * s, 30.0) == pytest.approx(10.0, abs=0.05)  # the rest offset removed
+    assert imu.speed(65 * s, 30.0) == pytest.approx(5.0, abs=0.05)
+    assert math.isnan(imu.speed(75 * s, 30.0))  # older than 30 s
+    assert imu.speed(80 * s, 60.0) == pytest.approx(0.0, abs=1e-6)  # restarted at rest
+    assert imu.at_rest(80 * s) and not imu.at_rest(65 * s)
+    imu.set(99 * s, 0.0)
+    assert math.isnan(imu.speed(104 * s, 30.0))  # heading span 20° > 10°: a turn
+    imu.set(2 * s, 0.0)
+    assert math.isnan(imu.speed(3 * s, 30.0))  # car direction not calibrated yet
+    # a "rest" while the carried speed is high (smooth cruising passing the rest test) is ignored
+    fake = _ImuSpeed(t_ns, np.zeros(t.size), np.ones(t.size, bool), calibrated, heading)
+    fake.set(40 * s, 8.0)
+    assert fake.speed(45 * s, 30.0) == pytest.approx(8.0) and not fake.at_rest(45 * s)

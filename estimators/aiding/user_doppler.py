@@ -13,6 +13,13 @@ Convention: Doppler positive when the carrier is received above nominal (approac
   satellites ⇒ (f_LO, v_AT), singular when α1 ≈ α2: the geometry protection criterion rejects
   pairs with ``|α1 − α2| < min_alpha_difference`` (same form as
   :func:`estimators.ins.tight_ekf.geometry_ok`).
+- LO hold (beyond the thesis): when the criterion rejects every pair, the LO Doppler known from
+  the previous solutions (:class:`LoTracker`, a random-walk Kalman filter on the receiver-clock
+  Doppler fed by ≥ 4-satellite fixes and accepted pairs) leaves one unknown, ``v_AT``, solved by
+  least squares ``v = Σ α_i (r_i − f_LO) / (k Σ α_i²)`` (:func:`two_satellite_solve_lo`); an
+  LO error ``δf_LO`` gives ``α_j·ᾱ/mean(α²)·δf_LO`` on a satellite with projection α_j (≈ δf_LO
+  on the satellites used, whose projections are alike), ``δf_LO`` growing as the TCXO's
+  random-walk FM (≈ 1 Hz/√s for Brown & Hwang's h₋₂ = 2e-20).
 - Motion recognition (§5.3.1): :func:`estimators.pedestrian.steps.recognise_motion` (2 s
   variance of |accel|) → user-Doppler span ±14 Hz pedestrian (idle or walking), ±250 Hz vehicle
   or unknown; :func:`classify_motion` adds what the variance cannot see — a car cruising on a
@@ -46,14 +53,17 @@ HZ_PER_MPS = F_L1_HZ / C_MPS  # L1 Doppler per m/s of range rate (≈ 5.25 Hz/(m
 MAX_PEDESTRIAN_SPEED_MPS = 3.0  # faster than any walk (the simulator's walks: ≤ 2 m/s)
 USER_SPAN_PEDESTRIAN_HZ = 14.0
 USER_SPAN_VEHICLE_HZ = 250.0
+# random-walk FM of a TCXO as LO Doppler (Hz/√s): f_L1·sqrt(2π²·h₋₂), h₋₂ = 2e-20 (Brown & Hwang)
+TCXO_LO_RANDOM_WALK_HZ = F_L1_HZ * math.sqrt(2.0 * math.pi**2 * 2e-20)
 
 __all__ = [
     "HZ_PER_MPS", "MOTION_IDLE", "MOTION_VEHICLE_OR_UNKNOWN", "MOTION_WALKING",
     "USER_SPAN_PEDESTRIAN_HZ", "USER_SPAN_VEHICLE_HZ", "DopplerBudget", "TwoSatSolution",
-    "MAX_PEDESTRIAN_SPEED_MPS", "alpha_projection", "classify_motion", "doppler_bins_count",
-    "doppler_budget", "lo_uncertainty_hz", "los_ned",
-    "predict_user_doppler_hz", "recognise_motion", "two_satellite_predict",
-    "two_satellite_solve", "user_doppler_span_hz",
+    "LoTracker", "MAX_PEDESTRIAN_SPEED_MPS", "TCXO_LO_RANDOM_WALK_HZ", "alpha_projection",
+    "classify_motion", "doppler_bins_count", "doppler_budget", "lo_uncertainty_hz", "los_ned",
+    "predict_user_doppler_hz", "recognise_motion", "two_satellite_lo_sigma_hz",
+    "two_satellite_predict", "two_satellite_solve", "two_satellite_solve_lo",
+    "user_doppler_span_hz",
 ]
 
 
@@ -111,13 +121,25 @@ class TwoSatSolution:
     """Eq. 5.7 solution: along-track speed (m/s), LO Doppler (Hz, the common term of the
     measured-minus-satellite Doppler, i.e. the receiver-clock Doppler), the pair used (indices
     into the inputs), its ``|α1 − α2|`` and whether the geometry criterion accepted it (``ok``;
-    speed and LO are NaN otherwise)."""
+    speed and LO are NaN otherwise). ``method``: ``"pair"`` (eq. 5.7), ``"lo_hold"`` (the
+    criterion rejected the pair; speed solved with the LO of previous solutions,
+    :func:`two_satellite_solve_lo`) or ``"imu_hold"`` (the speed not observable from the
+    Doppler either: the previous speed carried by the IMU's along-track acceleration) or
+    ``"rest"`` (a car at rest by the IMU: zero speed, the residuals give the LO);
+    ``lo_sigma_hz`` the held LO's 1σ uncertainty (Hz)."""
 
     speed_mps: float
     lo_hz: float
     pair: tuple[int, int]
     alpha_difference: float
     ok: bool
+    method: str = "pair"
+    lo_sigma_hz: float = math.nan
+
+    @property
+    def held(self) -> bool:
+        """Solved without an accepted pair (LO or IMU hold)."""
+        return self.method != "pair"
 
 
 def two_satellite_solve(residual_hz, alpha, min_alpha_difference: float = 0.2,
@@ -142,6 +164,73 @@ def two_satellite_solve(residual_hz, alpha, min_alpha_difference: float = 0.2,
     v = float((r[i] - r[j]) / (k * d))
     lo = float(r[i] - k * a[i] * v)
     return TwoSatSolution(v, lo, (int(i), int(j)), d, True)
+
+
+def two_satellite_solve_lo(residual_hz, alpha, lo_hz: float, lo_sigma_hz: float = math.nan,
+                           min_alpha: float = 0.2, freq_hz: float = F_L1_HZ,
+                           rejected: TwoSatSolution | None = None) -> TwoSatSolution:
+    """Along-track speed (m/s) with the LO Doppler ``lo_hz`` (Hz) known from previous solutions:
+    eq. 5.7 with one unknown, least squares over every satellite,
+    ``v = Σ α_i (r_i − f_LO) / (k Σ α_i²)``. Its conditioning is the RMS projection
+    ``α_rms = sqrt(Σ α_i²/n)`` (the speed error is ``δf_LO·ᾱ/(k·α_rms²)``): rejected (``ok``
+    False) below ``min_alpha``, as the pair criterion. ``rejected``: the pair solution the
+    criterion rejected (its pair and ``|α1 − α2|`` are kept for the log)."""
+    r = np.asarray(residual_hz, float)
+    a = np.asarray(alpha, float)
+    good = np.isfinite(r) & np.isfinite(a)
+    pair = rejected.pair if rejected is not None else (-1, -1)
+    d = rejected.alpha_difference if rejected is not None else 0.0
+    if not good.any() or not math.isfinite(lo_hz):
+        return TwoSatSolution(math.nan, math.nan, pair, d, False, "lo_hold", lo_sigma_hz)
+    a, r = a[good], r[good]
+    s2 = float(a @ a)
+    if math.sqrt(s2 / a.size) < min_alpha:
+        return TwoSatSolution(math.nan, math.nan, pair, d, False, "lo_hold", lo_sigma_hz)
+    v = float(a @ (r - lo_hz)) / ((freq_hz / C_MPS) * s2)
+    return TwoSatSolution(v, float(lo_hz), pair, d, True, "lo_hold", lo_sigma_hz)
+
+
+@dataclass
+class LoTracker:
+    """LO Doppler (Hz, the receiver-clock term of measured − satellite Doppler) as a random walk
+    (TCXO random-walk FM, ``random_walk_hz`` Hz/√s), a scalar Kalman filter updated by each
+    measurement of it (a ≥ 4-satellite fix's clock drift, an accepted two-satellite solution)
+    in time order; :meth:`predict` gives the LO and its 1σ (Hz) at a later time."""
+
+    random_walk_hz: float = TCXO_LO_RANDOM_WALK_HZ
+    lo_hz: float = math.nan
+    var_hz2: float = math.inf
+    t_s: float = math.nan
+
+    def predict(self, t_s: float) -> tuple[float, float]:
+        """(LO Hz, 1σ Hz) at ``t_s`` (NaN, inf before the first measurement)."""
+        if not math.isfinite(self.lo_hz):
+            return math.nan, math.inf
+        dt = max(0.0, t_s - self.t_s)
+        return self.lo_hz, math.sqrt(self.var_hz2 + self.random_walk_hz**2 * dt)
+
+    def update(self, t_s: float, lo_hz: float, sigma_hz: float) -> None:
+        """Fuse a measurement ``lo_hz`` ± ``sigma_hz`` (Hz) made at ``t_s`` (s, not before the
+        previous one)."""
+        if not (math.isfinite(lo_hz) and math.isfinite(sigma_hz)):
+            return
+        _, sd = self.predict(t_s)
+        p, r = sd**2, sigma_hz**2
+        if math.isinf(p):
+            self.lo_hz, self.var_hz2 = float(lo_hz), r
+        else:
+            g = p / (p + r)
+            self.lo_hz += g * (lo_hz - self.lo_hz)
+            self.var_hz2 = (1.0 - g) * p
+        self.t_s = float(t_s)
+
+
+def two_satellite_lo_sigma_hz(sol: TwoSatSolution, alpha, residual_sigma_hz: float) -> float:
+    """1σ (Hz) of a pair solution's LO, ``f_LO = (α_i r_j − α_j r_i)/(α_i − α_j)`` with
+    independent residual errors ``residual_sigma_hz``: ``σ_r·sqrt(α_i² + α_j²)/|α_i − α_j|``."""
+    a = np.asarray(alpha, float)
+    i, j = sol.pair
+    return float(residual_sigma_hz * math.hypot(a[i], a[j]) / max(sol.alpha_difference, 1e-9))
 
 
 def two_satellite_predict(sol: TwoSatSolution, alpha, freq_hz: float = F_L1_HZ) -> np.ndarray:

@@ -21,7 +21,11 @@ LO: warm = −drift·f_L1/c of the latest fix before the IF ± ``lo_warm_halfwid
 ``oscillator_ppm``. Logged as ``/acquisition/prnNN/search`` and ``search_aided`` (tensors only)
 and ``/metrics/aiding/{cells,search_ms,search_cpu_ms,detected}_{unaided,aided}``,
 ``cell_reduction_factor``, ``time_reduction_factor`` (CPU; ``_wall``), ``detection_agreement``,
-``warm_start`` and per PRN ``prnNN/{detected,code_phase_chips,doppler_hz}_{unaided,aided}``.
+``warm_start`` and per PRN ``prnNN/{detected,code_phase_chips,doppler_hz,metric,threshold}_
+{unaided,aided}``; with ``/truth/if`` (simulations) the scoring of both searches against the
+truth: ``correct_*``, ``disagreements_aided_{right,wrong}``, ``target_detection_agreement`` (the
+22 dB-Hz satellite of the Done-when), per PRN ``signal_present``, ``correct_*`` (see
+:meth:`AcquisitionStage._truth_metrics`, docs/aiding.md).
 """
 
 from __future__ import annotations
@@ -50,6 +54,8 @@ REFINE_MS = 10  # extra data (ms) kept after the dwell for the fine Doppler when
 # Warm start: the satellite Doppler is predicted at the previous fix's position and time.
 WARM_POS_ERROR_M = 100.0
 WARM_TIME_ERROR_S = 1.0
+TARGET_CN0_DBHZ = 22.0  # issue 9 Done-when: "a 22 dB-Hz satellite acquired ... same detection"
+CA_CHIP_RATE = 1.023e6  # C/A chips per s (code Doppler = f_D·chip rate/f_L1)
 
 
 def _lag_close(a: int, b: int, n: int, tol: int = 2) -> bool:
@@ -294,6 +300,8 @@ class AcquisitionStage:
             sink.rec.reset_time()
             self._entities.update(logged_entities(res, aided=name == "aided", profiles=False))
         self._comparison_metrics(sink, out, start)
+        if block.messages.get("/truth/if"):
+            self._truth_metrics(sink, out, block.messages["/truth/if"][0], t_if, dwell)
         if events is not None:
             (ru, _, cu), (ra, _, ca) = out["unaided"], out["aided"]
             events.add(int(t_if), (
@@ -310,7 +318,8 @@ class AcquisitionStage:
         and ``detection_agreement`` (fraction of PRNs with the same detection and, when both
         detect, the same code phase within 2 samples); per PRN ``prnNN/detected_{...}`` and,
         when detected, ``prnNN/{code_phase_chips,doppler_hz}_{...}`` (code phase at the middle
-        of the dwell: the M sums are realigned for the code Doppler)."""
+        of the dwell: the M sums are realigned for the code Doppler); per PRN also the peak
+        ``prnNN/metric_*`` and its detection ``prnNN/threshold_*``."""
         (ru, wu, cu), (ra, wa, ca) = out["unaided"], out["aided"]
         cells_u, cells_a = sum(r.n_cells for r in ru), sum(r.n_cells for r in ra)
         base = "/metrics/aiding"
@@ -323,6 +332,10 @@ class AcquisitionStage:
             sink.metric(f"{base}/detected_{tag}", sum(bool(r.detected) for r in res))
             for r in res:
                 sink.metric(f"{base}/prn{r.prn:02d}/detected_{tag}", float(r.detected))
+                # peak and threshold (χ²(2M)-normalised): the aided grid has fewer cells, so a
+                # lower threshold for the same false-alarm probability of the grid
+                sink.metric(f"{base}/prn{r.prn:02d}/metric_{tag}", r.metric)
+                sink.metric(f"{base}/prn{r.prn:02d}/threshold_{tag}", r.threshold)
                 if r.detected:
                     sink.metric(f"{base}/prn{r.prn:02d}/code_phase_chips_{tag}",
                                 r.code_phase_chips)
@@ -335,6 +348,65 @@ class AcquisitionStage:
                 u.code_phase_samples, a.code_phase_samples, u.grid.shape[1]))
             for u, a in zip(ru, ra, strict=True)]
         sink.metric(f"{base}/detection_agreement", float(np.mean(agree)) if agree else 0.0)
+
+    @staticmethod
+    def _truth_metrics(sink, out, truth, t_if: int, dwell_ms: float) -> None:
+        """Scoring of both searches against ``/truth/if`` (the only truth read here): per PRN
+        ``prnNN/signal_present`` and ``prnNN/correct_{unaided,aided}`` (detected exactly when the
+        signal is in the IF, at its code phase within 1 chip at mid-dwell — the truth's code
+        phase advanced by the code Doppler), ``correct_{unaided,aided}`` (counts),
+        ``disagreements_aided_right`` / ``disagreements_aided_wrong`` (PRNs where the two
+        searches differ and the aided one is / is not the correct one: a weak signal the aided
+        search's lower threshold detects, a false alarm of the unaided search's larger grid)
+        and, for the Done-when's 22 dB-Hz satellite (the IF signal closest to
+        ``TARGET_CN0_DBHZ``), ``target_prn``, ``target_cn0_dbhz`` and
+        ``target_detection_agreement`` (same detection and code phase, as
+        ``detection_agreement``)."""
+        base = "/metrics/aiding"
+        tprn = np.asarray(truth.prn, int)
+        cn0 = np.asarray(truth.cn0_dbhz, float)
+        f_total = (np.asarray(truth.doppler_sat_hz, float) + np.asarray(truth.doppler_user_hz,
+                                                                         float)
+                   + np.asarray(truth.doppler_rx_clock_hz, float))
+        dt_s = (t_if - int(truth.stamp_ns)) * 1e-9 + dwell_ms * 0.5e-3
+        chips = np.asarray(truth.code_phase_chips, float) - f_total / F_L1_HZ * CA_CHIP_RATE * dt_s
+        truth_of = {int(p): float(c) for p, c in zip(tprn, chips, strict=True)}
+
+        def correct(r) -> bool:
+            c = truth_of.get(int(r.prn))
+            if c is None or not r.detected:
+                return (c is None) == (not r.detected)
+            return abs((r.code_phase_chips - c + 511.5) % 1023.0 - 511.5) <= 1.0
+
+        (ru, _, _), (ra, _, _) = out["unaided"], out["aided"]
+        right = wrong = 0
+        n_ok = {"unaided": 0, "aided": 0}
+        for u, a in zip(ru, ra, strict=True):
+            cu, ca = correct(u), correct(a)
+            n_ok["unaided"] += cu
+            n_ok["aided"] += ca
+            sink.metric(f"{base}/prn{u.prn:02d}/signal_present", float(int(u.prn) in truth_of))
+            sink.metric(f"{base}/prn{u.prn:02d}/correct_unaided", float(cu))
+            sink.metric(f"{base}/prn{u.prn:02d}/correct_aided", float(ca))
+            if u.detected != a.detected or (u.detected and not _lag_close(
+                    u.code_phase_samples, a.code_phase_samples, u.grid.shape[1])):
+                right += ca and not cu
+                wrong += not ca
+        for tag, n in n_ok.items():
+            sink.metric(f"{base}/correct_{tag}", n)
+        sink.metric(f"{base}/disagreements_aided_right", right)
+        sink.metric(f"{base}/disagreements_aided_wrong", wrong)
+        searched = {int(r.prn) for r in ru}
+        cand = [k for k in range(tprn.size) if int(tprn[k]) in searched]
+        if cand:
+            k = min(cand, key=lambda i: abs(cn0[i] - TARGET_CN0_DBHZ))
+            u = next(r for r in ru if int(r.prn) == int(tprn[k]))
+            a = next(r for r in ra if int(r.prn) == int(tprn[k]))
+            same = bool(u.detected == a.detected and (not u.detected or _lag_close(
+                u.code_phase_samples, a.code_phase_samples, u.grid.shape[1])))
+            sink.metric(f"{base}/target_prn", int(tprn[k]))
+            sink.metric(f"{base}/target_cn0_dbhz", float(cn0[k]))
+            sink.metric(f"{base}/target_detection_agreement", float(same and u.detected))
 
     def finish(self, sink) -> None:
         sink.entities.update(self._entities)

@@ -25,7 +25,15 @@ Runs after ``pns``. For every ``/gnss/raw`` epoch (GPS satellites with an epheme
    ``two_sat_pair = "strongest"``), geometry criterion ``min_alpha_difference`` (off with
    ``geometry_criterion = false``) → along-track speed, LO Doppler and every satellite's user
    Doppler (``/aiding/prnNN/two_sat_pred_hz``, ``/aiding/two_sat/speed_mps``,
-   ``/aiding/two_sat/lo_hz``, ``/aiding/two_sat/available``).
+   ``/aiding/two_sat/lo_hz``, ``/aiding/two_sat/available``). When the criterion rejects every
+   pair (docs/aiding.md): in a car at **rest** (IMU rest test over the last 1 s) zero speed,
+   the residuals measuring the LO; else **LO hold** — the LO Doppler of the previous solutions
+   (fixes' clock drift, accepted pairs; :class:`estimators.aiding.user_doppler.LoTracker`,
+   random walk of the oscillator grade ``lo_random_walk_hz``) while its 1σ ≤
+   ``lo_hold_max_sigma_hz`` leaves the speed alone to solve; else, in a car, **IMU hold** —
+   the previous Doppler speed carried by the along-track acceleration (eq. 6.7) less its offset
+   at the latest rest, restarted at zero at rest, for ≤ ``imu_hold_max_s`` on a straight road
+   with a calibrated car direction (``/aiding/two_sat/held``).
 
 Scoring (only here is truth read, when ``/truth/state`` and ``/truth/gnss`` exist): the reference
 user Doppler is the walker's (or car's) **mean motion over 1 s** — the ``/truth/state`` NED
@@ -41,7 +49,9 @@ Metrics (static, ``/metrics/aiding/...``, per satellite one level deeper ``prnNN
 ``bins_unaided`` (user-Doppler bins at Tp = ``coherent_ms`` for the ±250 Hz span),
 ``bins_motion`` (for the span of the motion class, the median epoch), ``bins_aided`` (for the
 p95 prediction error as half-width), ``two_sat_err_{p95,p99,max}_hz``,
-``two_sat_availability`` (over epochs with ≥ 2 satellites), ``two_sat_speed_err_p95_mps``,
+``two_sat_availability`` (over epochs with ≥ 2 satellites; ``two_sat_pair_availability`` the
+pair alone, ``two_sat_held_fraction`` the held epochs, ``two_sat_held_err_p95_hz`` and
+``two_sat_held_speed_err_p95_mps`` their errors alone), ``two_sat_speed_err_p95_mps``,
 ``two_sat_lo_err_p95_hz`` (against ``doppler_rx_clock_hz``).
 """
 
@@ -53,6 +63,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from estimators.aiding import user_doppler as ud
+from estimators.attitude.strapdown import detect_rest
+from estimators.earth import normal_gravity_mps2
 from estimators.frames import quat_rotate
 from estimators.gnss.doppler import predict_doppler
 from estimators.gnss.geodesy import geodetic_to_ecef
@@ -79,6 +91,23 @@ class AidingSettings:
         "doc": "reject two-satellite pairs with |α1 − α2| below min_alpha_difference"})
     min_alpha_difference: float = field(default=0.2, metadata={
         "doc": "geometry protection criterion threshold on |α1 − α2| (dimensionless)"})
+    lo_hold: bool = field(default=True, metadata={
+        "doc": "when the criterion rejects every pair, solve the speed alone with the LO "
+               "Doppler of the previous solutions (fixes, accepted pairs)"})
+    lo_random_walk_hz: float = field(default=round(ud.TCXO_LO_RANDOM_WALK_HZ, 2), metadata={
+        "doc": "oscillator random-walk FM as LO Doppler (Hz/√s; TCXO, Brown & Hwang "
+               "h₋₂ = 2e-20: f_L1·sqrt(2π²·h₋₂) = 0.99)"})
+    lo_hold_max_sigma_hz: float = field(default=5.0, metadata={
+        "doc": "the held LO is used while its 1σ (Hz) is at most this"})
+    fix_lo_sigma_hz: float = field(default=0.5, metadata={
+        "doc": "1σ (Hz) of the LO Doppler from a fix's clock drift"})
+    imu_hold_max_s: float = field(default=30.0, metadata={
+        "doc": "vehicle: when the Doppler cannot give the speed (every projection small), carry "
+               "the previous speed with the IMU along-track acceleration (zero at rest) for at "
+               "most this many s (0: off)"})
+    two_sat_residual_sigma_hz: float = field(default=1.0, metadata={
+        "doc": "1σ (Hz) of a satellite's measured − predicted Doppler in the two-satellite "
+               "LO (sets the weight of accepted pairs in the LO filter)"})
     max_ephemeris_age_s: float = field(default=7200.0, metadata={
         "doc": "an ephemeris is used within this many s of its reference time"})
     misalignment_epochs: int = field(default=30, metadata={
@@ -132,12 +161,17 @@ def _fix_speed_at(spp, t_ns, n: int = 5) -> np.ndarray | None:
     return np.where(j >= 0, sp[np.maximum(j, 0)], np.nan)
 
 
-def _car_direction(att, spp, imu, n_epochs: int) -> tuple[np.ndarray, np.ndarray]:
-    """Direction of motion (deg from north) and path slope (deg, climbing positive) of a car
-    on the attitude times: the car axis in IMU axes from
-    :class:`estimators.ins.along_track.MisalignmentEstimator` (the vehicle stage's estimator:
-    the fix velocity direction in IMU axes while moving straight, over the first ``n_epochs``
-    usable fixes, then fixed; the IMU x axis before) through the filter attitude FRD→NED."""
+def _car_direction(att, spp, imu, n_epochs: int, gravity_mps2: float = 9.80665
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Direction of motion (deg from north), path slope (deg, climbing positive), along-track
+    acceleration ``a_fwd − g·sin θ`` (m/s², eq. 6.7, :mod:`estimators.ins.along_track`; NaN
+    without IMU samples on the attitude times) and whether the direction is calibrated (the
+    misalignment estimated and ``COURSE_FIXES`` moving fixes in the course correction) of a car
+    on the attitude times: the car axis in
+    IMU axes from :class:`estimators.ins.along_track.MisalignmentEstimator` (the vehicle
+    stage's estimator: the fix velocity direction in IMU axes while moving straight, over the
+    first ``n_epochs`` usable fixes, then fixed; the IMU x axis before) through the filter
+    attitude FRD→NED."""
     t_att = np.asarray(att["t_ns"], np.int64)
     q = np.asarray(att["quat_wxyz_frd2ned"], float)
     mis = MisalignmentEstimator(min_epochs=min(10, n_epochs))
@@ -162,25 +196,133 @@ def _car_direction(att, spp, imu, n_epochs: int) -> tuple[np.ndarray, np.ndarray
     u = np.full((t_att.size, 3), np.nan)
     u[ok] = quat_rotate(q[ok], axes[ok])
     heading = np.degrees(np.arctan2(u[:, 1], u[:, 0]))
-    return (heading + _course_offset_deg(t_att, heading, spp),
-            np.degrees(np.arcsin(np.clip(-u[:, 2], -1.0, 1.0))))
+    accel_along = np.full(t_att.size, np.nan)
+    if imu is not None and len(imu["stamp_ns"]):
+        ti = np.asarray(imu["stamp_ns"], np.int64)
+        m = np.clip(np.searchsorted(ti, t_att), 0, ti.size - 1)
+        f_ned = np.full((t_att.size, 3), np.nan)
+        f_ned[ok] = quat_rotate(q[ok], np.asarray(imu["accel_mps2"], float)[m[ok]])
+        accel_along = np.einsum("ni,ni->n", u, f_ned) + gravity_mps2 * u[:, 2]
+    offset, n_course = _course_offset_deg(t_att, heading, spp)
+    calibrated = (n_course >= COURSE_FIXES) & (t_att >= axis_t[-1]) & (len(axis_t) > 1)
+    return (heading + offset, np.degrees(np.arcsin(np.clip(-u[:, 2], -1.0, 1.0))), accel_along,
+            calibrated)
+
+
+class _ImuSpeed:
+    """Along-track speed carried by the IMU (eq. 6.7, ``v̇ = a_fwd − g·sin θ``) from the latest
+    Doppler speed: the trapezoidal integral of the along-track acceleration on the attitude
+    times less its offset at rest (the mean over the last ``bias_window_s`` of the latest rest —
+    accelerometer bias and pitch error, which the car at rest shows directly), restarted at
+    zero after a rest sample (:func:`estimators.attitude.strapdown.detect_rest`) while the
+    carried speed is below ``max_rest_speed_mps`` (smooth cruising can pass a
+    vibration-threshold rest test, as the loose EKF's ZUPT guard); only where the car direction
+    is ``calibrated`` and on a straight road: the car heading ``heading_deg`` spans less than
+    ``max_turn_deg`` from the Doppler speed to the time (in a turn the attitude filter's pitch
+    and the Doppler speed itself are off), and the Doppler speed is only taken when the heading
+    spans less than ``anchor_turn_deg`` over ±1 s."""
+
+    def __init__(self, t_ns, accel_along_mps2, at_rest, calibrated, heading_deg,
+                 max_rest_speed_mps: float = 5.0, bias_window_s: float = 5.0,
+                 max_turn_deg: float = 10.0, anchor_turn_deg: float = 2.0):
+        self.t_ns = np.asarray(t_ns, np.int64)
+        self.acc = np.where(np.isfinite(accel_along_mps2), accel_along_mps2, 0.0)
+        t_s = (self.t_ns - self.t_ns[0]) * 1e-9
+        self.cum = np.concatenate([[0.0], np.cumsum(0.5 * (self.acc[1:] + self.acc[:-1])
+                                                    * np.diff(t_s))])
+        self.rest_idx = np.flatnonzero(np.asarray(at_rest, bool))
+        self.calibrated = np.asarray(calibrated, bool)
+        self.max_rest = max_rest_speed_mps
+        self.bias_window_ns = int(bias_window_s * 1e9)
+        self.anchor: tuple[int, float] | None = None  # (attitude sample, speed m/s)
+        h = np.asarray(heading_deg, float)
+        ok = np.isfinite(h)
+        self.heading = np.full(h.size, np.nan)
+        if ok.any():
+            self.heading[ok] = np.degrees(np.unwrap(np.radians(h[ok])))
+        self.max_turn, self.anchor_turn = max_turn_deg, anchor_turn_deg
+
+    def _turn_deg(self, k0: int, k1: int) -> float:
+        """Span (deg) of the car heading over samples k0..k1 (inf with a gap)."""
+        h = self.heading[max(k0, 0):k1 + 1]
+        return float(np.ptp(h)) if h.size and np.isfinite(h).all() else math.inf
+
+    def _k(self, t_ns: int) -> int:
+        return min(int(np.searchsorted(self.t_ns, t_ns)), self.t_ns.size - 1)
+
+    def at_rest(self, t_ns: int, window_s: float = 1.0) -> bool:
+        """Every attitude sample of the last ``window_s`` at rest, and the carried speed (if
+        any) below ``max_rest_speed_mps``."""
+        k = self._k(t_ns)
+        k0 = self._k(t_ns - int(window_s * 1e9))
+        j0 = int(np.searchsorted(self.rest_idx, k0))
+        j1 = int(np.searchsorted(self.rest_idx, k, side="right"))
+        if j1 - j0 < k - k0 + 1:
+            return False
+        v = self.speed(t_ns, math.inf, calibrated_only=False)
+        return not (math.isfinite(v) and abs(v) >= self.max_rest)
+
+    def _bias(self, k: int) -> float:
+        """Along-track acceleration offset (m/s²) of the latest rest at or before sample k."""
+        j = int(np.searchsorted(self.rest_idx, k, side="right"))
+        if j == 0:
+            return 0.0
+        last = self.rest_idx[j - 1]
+        i0 = int(np.searchsorted(self.rest_idx, self._k(int(self.t_ns[last]) -
+                                                        self.bias_window_ns)))
+        return float(self.acc[self.rest_idx[i0:j]].mean())
+
+    def _carry(self, k0: int, v0: float, k: int) -> float:
+        b = self._bias(k0)
+        return v0 + self.cum[k] - self.cum[k0] - b * (self.t_ns[k] - self.t_ns[k0]) * 1e-9
+
+    def set(self, t_ns: int, speed_mps: float) -> None:
+        """A Doppler speed (m/s) at ``t_ns`` (ignored in a turn)."""
+        if not math.isfinite(speed_mps):
+            return
+        k = self._k(t_ns)
+        if self._turn_deg(self._k(t_ns - 1_000_000_000), self._k(t_ns + 1_000_000_000)) \
+                < self.anchor_turn:
+            self.anchor = (k, float(speed_mps))
+        elif self.anchor is not None and self.anchor[0] < k:
+            self.anchor = None  # a turn after the latest straight speed: nothing to carry
+
+    def speed(self, t_ns: int, max_age_s: float, calibrated_only: bool = True) -> float:
+        """Carried speed (m/s) at ``t_ns`` (NaN without a Doppler speed in ``max_age_s`` or,
+        with ``calibrated_only``, a calibrated direction on a straight road)."""
+        k = self._k(t_ns)
+        if self.anchor is None or (calibrated_only and not self.calibrated[k]):
+            return math.nan
+        k0, v0 = self.anchor
+        if (self.t_ns[k] - self.t_ns[k0]) * 1e-9 > max_age_s or (
+                calibrated_only and self._turn_deg(k0, k) >= self.max_turn):
+            return math.nan
+        j0 = int(np.searchsorted(self.rest_idx, k0, side="right"))
+        j1 = int(np.searchsorted(self.rest_idx, k, side="right"))
+        if j1 > j0 and abs(self._carry(k0, v0, self.rest_idx[j0])) < self.max_rest:
+            # at rest since the anchor (the first rest sample, carried speed near zero):
+            # restart at zero from the latest rest sample
+            k0, v0 = int(self.rest_idx[j1 - 1]), 0.0
+        return self._carry(k0, v0, k)
 
 
 def _course_offset_deg(t_ns, heading_deg, spp, n_fixes: int = COURSE_FIXES,
-                       min_speed_mps: float = 4.0) -> np.ndarray:
+                       min_speed_mps: float = 4.0) -> tuple[np.ndarray, np.ndarray]:
     """Correction (deg) of a car heading on ``t_ns``: the circular mean of (fix course −
     heading) over the latest ``n_fixes`` fixes moving faster than ``min_speed_mps`` strictly
     before each time (0 before the first): the magnetic heading in a car (hard iron, dashboard
     disturbances) is biased, the course of the previous fixes is not, and the offset is held
-    through the fixless stretches the two-satellite method is for."""
+    through the fixless stretches the two-satellite method is for. Also returns the number of
+    fixes averaged at each time."""
     out = np.zeros(np.asarray(t_ns).size)
+    none = np.zeros(out.size, int)
     if spp is None:
-        return out
+        return out, none
     v = np.asarray(spp.vel_enu_mps, float)
     ok = np.asarray(spp.valid, bool) & np.isfinite(v[:, :2]).all(axis=1)
     ok &= np.linalg.norm(np.where(np.isfinite(v[:, :2]), v[:, :2], 0.0), axis=1) > min_speed_mps
     if not ok.any():
-        return out
+        return out, none
     ts = np.asarray(spp.stamp_ns, np.int64)[ok]
     course = np.arctan2(v[ok, 0], v[ok, 1])  # ENU velocity: east over north
     t = np.asarray(t_ns, np.int64)
@@ -192,7 +334,7 @@ def _course_offset_deg(t_ns, heading_deg, spp, n_fixes: int = COURSE_FIXES,
     hi = np.searchsorted(ts, t, side="left")  # fixes strictly before t
     lo = np.maximum(hi - n_fixes, 0)
     s = zc[hi] - zc[lo]
-    return np.where(hi > 0, np.degrees(np.angle(s)), 0.0)
+    return np.where(hi > 0, np.degrees(np.angle(s)), 0.0), hi - lo
 
 
 def _p95(x) -> float:
@@ -305,10 +447,23 @@ class AidingStage:
         spp = block.products.get("spp")
         slope = np.full(t_ep.size, math.radians(s.path_slope_deg))
         vehicle = att is not None and att.get("mode") == "vehicle"
+        imu_speed = None
         if vehicle:
             # vehicle IMU: the direction of motion is the car's axis (the IMU axes corrected
             # for the IMU-to-car misalignment) through the filter attitude; its slope the road's
-            car_deg, car_slope_deg = _car_direction(att, spp, imu, s.misalignment_epochs)
+            g = 9.80665
+            if fix_llh.size:
+                g = float(normal_gravity_mps2(math.radians(fix_llh[0, 0]), fix_llh[0, 2]))
+            car_deg, car_slope_deg, accel_along, calibrated = _car_direction(
+                att, spp, imu, s.misalignment_epochs, g)
+            if s.imu_hold_max_s > 0 and imu is not None and len(imu["stamp_ns"]) > 10:
+                ti = np.asarray(imu["stamp_ns"], np.int64)
+                rest = detect_rest(ti * 1e-9, imu["gyro_radps"], imu["accel_mps2"],
+                                   gravity_mps2=g)
+                t_att = np.asarray(att["t_ns"], np.int64)
+                k = np.clip(np.searchsorted(ti, t_att), 0, ti.size - 1)
+                smooth = _window_mean(t_att, car_deg, t_att, 0.5, circular=True)
+                imu_speed = _ImuSpeed(t_att, accel_along, rest[k], calibrated, smooth)
             heading = _window_mean(att["t_ns"], car_deg, t_ep, s.average_s / 2, circular=True)
             slope = np.radians(_window_mean(att["t_ns"], car_slope_deg, t_ep, s.average_s / 2))
         span = np.full(t_ep.size, ud.USER_SPAN_VEHICLE_HZ)
@@ -327,6 +482,15 @@ class AidingStage:
             k = np.clip(np.searchsorted(ti, t_ep), 0, ti.size - 1)
             span = ud.user_doppler_span_hz(motion[k])
         geo = _epoch_geometry(raw, ephs, fix_t, fix_llh, s.max_ephemeris_age_s)
+        # LO Doppler of the fixes (their clock drift, Hz) for the LO hold
+        lo_fix_t = lo_fix = np.zeros(0)
+        if spp is not None and s.lo_hold:
+            cd = np.asarray(spp.clock_drift_mps, float)
+            okd = np.asarray(spp.valid, bool) & np.isfinite(cd)
+            lo_fix_t = np.asarray(spp.stamp_ns, np.int64)[okd]
+            lo_fix = -ud.HZ_PER_MPS * cd[okd]  # clock drift (m/s) → receiver-clock Doppler
+        lo = ud.LoTracker(s.lo_random_walk_hz)
+        n_fix = 0
         epochs = []
         for i, r in enumerate(raw):
             g = geo[i]
@@ -334,6 +498,10 @@ class AidingStage:
                 epochs.append(None)
                 continue
             keep, prns, f_sat, el, az, pos, rows = g
+            t_s = r.stamp_ns * 1e-9
+            while n_fix < lo_fix_t.size and lo_fix_t[n_fix] <= r.stamp_ns:
+                lo.update(lo_fix_t[n_fix] * 1e-9, float(lo_fix[n_fix]), s.fix_lo_sigma_hz)
+                n_fix += 1
             gps = _gps_l1(r)
             meas = np.asarray(r.doppler_hz, float)[gps][keep]
             cn0 = np.asarray(r.cn0_dbhz, float)[gps][keep]
@@ -358,10 +526,48 @@ class AidingStage:
                     idx = np.arange(el.size)
                 sol = ud.two_satellite_solve(resid[idx], alpha[idx], s.min_alpha_difference,
                                              s.geometry_criterion)
+                if sol.ok and s.lo_hold:
+                    lo.update(t_s, sol.lo_hz, ud.two_satellite_lo_sigma_hz(
+                        sol, alpha[idx], s.two_sat_residual_sigma_hz))
+                elif s.geometry_criterion:
+                    sol = self._hold(sol, resid[idx], alpha[idx], lo, t_s, int(r.stamp_ns),
+                                     imu_speed)
+                if imu_speed is not None and sol.ok and sol.method in ("pair", "lo_hold"):
+                    imu_speed.set(int(r.stamp_ns), sol.speed_mps)
                 ep["two_sat"] = sol
                 ep["two_sat_pred"] = ud.two_satellite_predict(sol, alpha)
             epochs.append(ep)
         return {"epochs": epochs, "speed_mps": speed, "heading_deg": heading}
+
+    def _hold(self, rejected, resid, alpha, lo, t_s, t_ns, imu_speed):
+        """The criterion rejected every pair: a car at rest (IMU rest test over the last 1 s)
+        has zero speed and its residuals measure the LO; else the speed with the LO of the
+        previous solutions (when its 1σ is within ``lo_hold_max_sigma_hz`` and the projections
+        condition it); else (vehicle) the previous Doppler speed carried by the IMU; else the
+        rejected solution."""
+        s = self.settings
+        if imu_speed is not None and imu_speed.at_rest(t_ns):
+            # a car at rest: zero speed, and the residuals measure the LO (ZUPT of the clock)
+            r = np.asarray(resid, float)
+            r = r[np.isfinite(r)]
+            if r.size:
+                sd = s.two_sat_residual_sigma_hz / math.sqrt(r.size)
+                lo.update(t_s, float(r.mean()), sd)
+                imu_speed.set(t_ns, 0.0)
+                return ud.TwoSatSolution(0.0, float(r.mean()), rejected.pair,
+                                         rejected.alpha_difference, True, "rest", sd)
+        lo_hz, lo_sd = lo.predict(t_s)
+        sol = rejected
+        if s.lo_hold and lo_sd <= s.lo_hold_max_sigma_hz:
+            sol = ud.two_satellite_solve_lo(resid, alpha, lo_hz, lo_sd, s.min_alpha_difference,
+                                            rejected=rejected)
+        if not sol.ok and imu_speed is not None:
+            v = imu_speed.speed(t_ns, s.imu_hold_max_s)
+            if math.isfinite(v):
+                sol = ud.TwoSatSolution(v, lo_hz if lo_sd <= s.lo_hold_max_sigma_hz else math.nan,
+                                        rejected.pair, rejected.alpha_difference, True,
+                                        "imu_hold", lo_sd)
+        return sol
 
     # -- logging and scoring ---------------------------------------------------------------
     def process(self, block: Block, sink) -> None:
@@ -395,9 +601,16 @@ class AidingStage:
         sink.metric("/metrics/aiding/availability", float(avail.mean()))
         multi = np.array([e["prn"].size >= 2 for e in eps])
         sol_ok = np.array([e["two_sat"] is not None and e["two_sat"].ok for e in eps])
+        held = np.array([e["two_sat"] is not None and e["two_sat"].ok and e["two_sat"].held
+                         for e in eps])
         if multi.any():
             sink.metric("/metrics/aiding/two_sat_availability", float(sol_ok[multi].mean()))
+            # the pair alone (eq. 5.7 with the criterion, no LO/IMU hold)
+            sink.metric("/metrics/aiding/two_sat_pair_availability",
+                        float((sol_ok & ~held)[multi].mean()))
+            sink.metric("/metrics/aiding/two_sat_held_fraction", float(held[multi].mean()))
             sink.scalars("/aiding/two_sat/available", t_all[multi], sol_ok[multi].astype(float))
+            sink.scalars("/aiding/two_sat/held", t_all[multi], held[multi].astype(float))
         if sol_ok.any():
             sink.scalars("/aiding/two_sat/speed_mps", t_all[sol_ok],
                          np.array([e["two_sat"].speed_mps for e, o in zip(eps, sol_ok,
@@ -485,6 +698,12 @@ class AidingStage:
                         _p95([eps[k]["two_sat"].speed_mps - speed_true[k] for k in ok]))
             sink.metric("/metrics/aiding/two_sat_lo_err_p95_hz",
                         _p95([eps[k]["two_sat"].lo_hz - lo_true[k] for k in ok]))
+        hk = [k for k in ok if eps[k]["two_sat"].held]
+        if hk:  # the held epochs (rest, LO or IMU hold) alone
+            sink.metric("/metrics/aiding/two_sat_held_speed_err_p95_mps",
+                        _p95([eps[k]["two_sat"].speed_mps - speed_true[k] for k in hk]))
+            sink.metric("/metrics/aiding/two_sat_held_err_p95_hz", _p95(np.concatenate(
+                [np.asarray(two[p])[hk] - np.asarray(ref[p])[hk] for p in prns])))
 
     def finish(self, sink) -> None:
         pass

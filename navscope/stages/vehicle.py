@@ -79,8 +79,9 @@ class VehicleSettings:
     oscillator: str = field(default="tcxo", metadata={
         "doc": "receiver oscillator grade for the clock model: `tcxo`, `ocxo`, `rubidium`"})
     heading_sigma_deg: float = field(default=3.3, metadata={
-        "doc": "attitude-filter heading σ used as Doppler model noise and cross-track process "
-               "noise (deg; 3.3° = the thesis's vehicle filter heading std, §4.3.5)"})
+        "doc": "heading σ used as Doppler model noise and cross-track process noise when the "
+               "tight filter's heading state is off (deg; 3.3° = the thesis's vehicle filter "
+               "heading std, §4.3.5)"})
     baro_calibration_s: float = field(default=60.0, metadata={
         "doc": "window of GPS heights used to calibrate the barometer (s)"})
     misalignment_epochs: int = field(default=30, metadata={
