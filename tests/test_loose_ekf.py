@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from estimators.earth import radii_of_curvature_m
 from estimators.frames import quat_to_rotmat
 from estimators.ins import loose_ekf as le
 from estimators.ins import strapdown_ned as sd
@@ -123,3 +124,128 @@ def test_car_axis_from_accel_removes_the_centripetal_term():
 
     assert err_deg(fixed) < 2.0
     assert err_deg(plain) > 2.0 * err_deg(fixed)
+
+
+def _numpy_update(ekf, nu, H, R):
+    """Reference (uncompiled) Kalman update + feedback of the loose EKF: Joseph form, then
+    ``q ← q(−ψ) ∘ q`` (module docstring); no gating."""
+    from estimators.frames import quat_multiply, quat_normalize, rotvec_to_quat
+
+    P = ekf.P
+    S = H @ P @ H.T + R
+    K = np.linalg.solve(S, H @ P).T
+    dx = K @ nu
+    ikh = np.eye(sd.N_STATES) - K @ H
+    P_new = ikh @ P @ ikh.T + K @ R @ K.T
+    st = ekf.state
+    r_m, r_n = radii_of_curvature_m(st.lat_rad)
+    lat = st.lat_rad - dx[0] / (r_m + st.height_m)
+    lon = st.lon_rad - dx[1] / ((r_n + st.height_m) * math.cos(st.lat_rad))
+    q = quat_normalize(quat_multiply(rotvec_to_quat(-dx[6:9]), st.quat_wxyz_frd2ned))
+    return (np.array([lat, lon, st.height_m + dx[2], *(st.vel_ned_mps - dx[3:6]), *q]), P_new,
+            ekf.accel_bias + dx[9:12], ekf.gyro_bias + dx[12:15])
+
+
+def test_compiled_kernels_match_the_numpy_equations():
+    """Covariance step (error_model_matrices + propagate_covariance) and the NHC/position
+    updates of the compiled filter against the numpy formulas."""
+    rng = np.random.default_rng(3)
+    model = sd.ErrorModel()
+    for _ in range(5):
+        lat, h = rng.uniform(-1.3, 1.3), rng.uniform(-50.0, 2000.0)
+        v, f_n = rng.normal(size=3) * 15.0, rng.normal(size=3) * 3.0
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        rot = quat_to_rotmat(q)
+        F, G = sd.error_model_matrices(lat, h, v, f_n, rot, model)
+        F2, G2 = np.empty((15, 15)), np.empty((15, 12))
+        sd.error_model_fill(F2, G2, lat, h, v, f_n, rot, model.accel_bias_tau_s,
+                            model.gyro_bias_tau_s)
+        np.testing.assert_allclose(F2, F, rtol=1e-12, atol=1e-20)
+        np.testing.assert_array_equal(G2, G)
+        A = rng.normal(size=(15, 15))
+        P = A @ A.T + np.eye(15)
+        P2 = P.copy()
+        sd.propagate_covariance_nb(P2, F, G, sd.noise_psd(model), 0.1)
+        np.testing.assert_allclose(P2, sd.propagate_covariance(P, F, G, sd.noise_psd(model), 0.1),
+                                   rtol=1e-12, atol=1e-15)
+
+        car = le.imu_to_car_rotation(rng.normal(size=3))
+        v = rot @ car.T @ np.array([10.0, 0.3, -0.2])  # car frame: forward, a little slip
+        st = sd.NavState(lat, 0.3, h, v, q)
+        ekf = le.LooseEkf(st, imu_to_car=car)
+        c = car @ rot.T
+        H = np.zeros((2, 15))
+        H[:, 3:6] = c[1:3]
+        H[:, 6:9] = (c @ le._skew(v))[1:3]
+        want = _numpy_update(ekf, (c @ v)[1:3], H, np.eye(2) * 0.1**2)
+        assert ekf.update_nhc()
+        for got, ref in zip((ekf.ins._x, ekf.P, ekf.accel_bias, ekf.gyro_bias), want, strict=True):
+            np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-13)
+
+        H = np.zeros((3, 15))
+        H[:, 0:3] = np.eye(3)
+        want = _numpy_update(ekf, np.array([-2.0, 1.0, 0.5]), H, np.diag([4.0, 4.0, 9.0]))
+        s0 = ekf.state
+        r_m, r_n = (float(r) for r in radii_of_curvature_m(s0.lat_rad))
+        assert ekf.update_position(s0.lat_rad + 2.0 / (r_m + s0.height_m),
+                                   s0.lon_rad - 1.0 / ((r_n + s0.height_m) * math.cos(s0.lat_rad)),
+                                   s0.height_m + 0.5, np.array([2.0, 2.0, 3.0]))
+        for got, ref in zip((ekf.ins._x, ekf.P, ekf.accel_bias, ekf.gyro_bias), want, strict=True):
+            np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-9)
+
+
+def test_streaming_api_matches_the_batch_filter():
+    """``LooseEkf`` sample by sample (predict, GNSS, ZUPT/NHC, flush) = ``run_loose_ekf``."""
+    rng = np.random.default_rng(5)
+    lat0 = math.radians(47.0)
+    t = np.arange(0.0, 40.0, 0.01)
+    speed = np.clip(t - 10.0, 0.0, 8.0)  # at rest 10 s, then accelerating north
+    accel = np.column_stack([np.where((t > 10.0) & (t < 18.0), 1.0, 0.0),
+                             np.zeros(t.size), np.full(t.size, -9.806)])
+    accel += rng.normal(scale=0.02, size=accel.shape)
+    gyro = rng.normal(scale=1e-3, size=(t.size, 3))
+    g_t = np.arange(0.5, 40.0, 1.0)
+    north = np.interp(g_t, t, np.cumsum(speed) * 0.01)
+    n = g_t.size
+    gnss = le.LooseGnss(g_t, lat0 + (north + rng.normal(scale=2.0, size=n)) / 6.37e6,
+                        np.full(n, 0.2) + rng.normal(scale=2e-7, size=n),
+                        100.0 + rng.normal(scale=3.0, size=n),
+                        np.column_stack([np.interp(g_t, t, speed), np.zeros((n, 2))]),
+                        np.full((n, 3), 3.0), np.full(n, 0.2), np.where(g_t % 7 < 1, 3, 8))
+    gnss.vel_ned_mps[5] = np.nan
+    rest = t < 10.0
+    st0 = sd.NavState(lat0, 0.2, 100.0, np.zeros(3), np.array([1.0, 0, 0, 0]))
+    bg = np.array([1e-4, -2e-4, 5e-5])
+    batch = le.run_loose_ekf(t, gyro, accel, 0, st0, gnss, None, bg, np.zeros(3), rest)
+
+    s = le.LooseSettings()
+    ekf = le.LooseEkf(st0, s, bg, np.zeros(3))
+    gi, rows, used = int(np.searchsorted(g_t, t[0], side="right")), [], 0
+    for k in range(1, t.size):
+        ekf.predict(t[k] - t[k - 1], gyro[k], accel[k])
+        while gi < n and g_t[gi] <= t[k]:
+            if gnss.num_sats[gi] >= s.min_satellites:
+                ok = ekf.update_position(gnss.lat_rad[gi], gnss.lon_rad[gi], gnss.height_m[gi],
+                                         gnss.sigma_pos_m[gi], t[k] - g_t[gi])
+                if np.all(np.isfinite(gnss.vel_ned_mps[gi])):
+                    ok |= ekf.update_velocity(gnss.vel_ned_mps[gi], gnss.sigma_vel_mps[gi])
+                used += int(ok)
+            gi += 1
+        if k % 10 == 0:
+            if rest[k] and np.linalg.norm(ekf.state.vel_ned_mps) < s.zupt_max_speed_mps:
+                ekf.update_zupt()
+            else:
+                ekf.update_nhc()
+            ekf.flush()
+            rows.append((ekf.state.lat_rad, ekf.state.height_m, *ekf.state.vel_ned_mps,
+                         *np.sqrt(np.diag(ekf.P)[:3]), *ekf.gyro_bias))
+    rows = np.array(rows)
+    assert used == batch.gnss_used and 20 < used < n
+    assert ekf.nis_count > 20 and ekf.nis_sum / ekf.nis_count == pytest.approx(batch.mean_nis)
+    np.testing.assert_array_equal(rows[:, 0], batch.lat_rad)
+    np.testing.assert_array_equal(rows[:, 1], batch.height_m)
+    np.testing.assert_array_equal(rows[:, 2:5], batch.vel_ned_mps)
+    np.testing.assert_array_equal(rows[:, 5:8], batch.sigma_pos_m)
+    np.testing.assert_array_equal(rows[:, 8:11], batch.gyro_bias_frd_radps)
+    assert np.abs(batch.vel_ned_mps[-1, 0] - 8.0) < 1.0  # and it tracks the car

@@ -31,6 +31,9 @@ Without a magnetometer or known mounting (:func:`heading_by_hypotheses`,
 :func:`car_axis_from_accel`, :func:`car_axis_from_velocity`, :func:`imu_to_car_rotation`): the
 mounting axis from the levelled specific force against the GNSS along-track acceleration, the
 heading from a bank of filters started at equally spaced headings.
+
+Implementation: the strapdown step, covariance step and updates are numba kernels on plain
+arrays, shared by the streaming :class:`LooseEkf` and the compiled loop of :func:`run_loose_ekf`.
 """
 
 from __future__ import annotations
@@ -39,12 +42,15 @@ import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
+import numba
 import numpy as np
 
-from estimators.earth import radii_of_curvature_m
-from estimators.frames import quat_multiply, quat_normalize, quat_to_rotmat, rotvec_to_quat
+from estimators.attitude import _numba_cache
+from estimators.frames import quat_to_rotmat
 
 from . import strapdown_ned as sd
+
+_numba_cache.drop_stale(__file__, sd.__file__)  # the kernels call strapdown_ned's
 
 
 @dataclass
@@ -74,8 +80,225 @@ def _skew(v):
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
+# ------------------------------------------------------------------------------------------
+# compiled kernels (shared by LooseEkf and run_loose_ekf). Filter state in arrays: ``x`` the
+# strapdown state [lat, lon, h, vN, vE, vD, qw, qx, qy, qz], ``P`` (15, 15), ``ba``/``bg`` the
+# bias compensation (3,), ``acc`` = [Σdt, Σf·dt (3)] since the last covariance step, ``stats`` =
+# [gated, Σ NIS/dof, NIS count, gated in a row], ``cfg`` = _CFG_* settings (floats).
+# ------------------------------------------------------------------------------------------
+(_CFG_PERIOD, _CFG_TAU_A, _CFG_TAU_G, _CFG_GATE2, _CFG_MAX_GATED, _CFG_ZUPT_VAR, _CFG_NHC_VAR,
+ _CFG_MIN_SATS, _CFG_ZUPT, _CFG_NHC, _CFG_ZUPT_MAX_SPEED, _CFG_N) = range(12)
+
+
+def _config(s: LooseSettings) -> np.ndarray:
+    cfg = np.empty(_CFG_N)
+    cfg[_CFG_PERIOD] = 1.0 / s.covariance_rate_hz - 1e-9
+    cfg[_CFG_TAU_A] = s.error_model.accel_bias_tau_s
+    cfg[_CFG_TAU_G] = s.error_model.gyro_bias_tau_s
+    cfg[_CFG_GATE2] = s.innovation_gate_sigma**2
+    cfg[_CFG_MAX_GATED] = s.max_gated_in_row
+    cfg[_CFG_ZUPT_VAR] = s.zupt_sigma_mps**2
+    cfg[_CFG_NHC_VAR] = s.nhc_sigma_mps**2
+    cfg[_CFG_MIN_SATS] = s.min_satellites
+    cfg[_CFG_ZUPT] = float(s.zupt)
+    cfg[_CFG_NHC] = float(s.nhc)
+    cfg[_CFG_ZUPT_MAX_SPEED] = s.zupt_max_speed_mps
+    return cfg
+
+
+@numba.njit(cache=True)
+def _predict_k(x, ba, bg, acc, dt, gyro, accel, noq, cfg):
+    """One strapdown step with the compensated samples; True when a covariance step is due."""
+    f = np.empty(3)
+    w = np.empty(3)
+    for i in range(3):
+        f[i] = accel[i] - ba[i]
+        w[i] = gyro[i] - bg[i]
+    sd.mech_step(x, w, f, dt, noq, False)
+    acc[0] += dt
+    for i in range(3):
+        acc[1 + i] += f[i] * dt
+    return acc[0] >= cfg[_CFG_PERIOD]
+
+
+@numba.njit(cache=True)
+def _flush_k(x, P, acc, Qc, cfg):
+    """Covariance step over the accumulated interval with its mean specific force (§5.1)."""
+    if acc[0] <= 0.0:
+        return
+    rot = np.empty((3, 3))
+    sd.rotmat_nb(x[6:10], rot)
+    fb = acc[1:4] / acc[0]
+    f_n = np.dot(rot, fb)
+    F = np.empty((sd.N_STATES, sd.N_STATES))
+    G = np.empty((sd.N_STATES, 12))
+    sd.error_model_fill(F, G, x[0], x[2], x[3:6], f_n, rot, cfg[_CFG_TAU_A], cfg[_CFG_TAU_G])
+    sd.propagate_covariance_nb(P, F, G, Qc, acc[0])
+    acc[:] = 0.0
+
+
+@numba.njit(cache=True)
+def _feedback_k(x, ba, bg, dx):
+    """Closed loop: position, velocity, attitude ``q ← q(−ψ) ∘ q``, biases."""
+    lat, h = x[0], x[2]
+    r_m, r_n = sd.radii_nb(lat)
+    x[0] = lat - dx[0] / (r_m + h)
+    x[1] = x[1] - dx[1] / ((r_n + h) * math.cos(lat))
+    x[2] = h + dx[2]
+    for i in range(3):
+        x[3 + i] -= dx[3 + i]
+    rx, ry, rz = -dx[6], -dx[7], -dx[8]
+    ang = math.sqrt(rx * rx + ry * ry + rz * rz)
+    k = 0.5 - ang**2 / 48.0 if ang < 1e-8 else math.sin(0.5 * ang) / ang
+    p0, p1, p2, p3 = math.cos(0.5 * ang), k * rx, k * ry, k * rz
+    q0, q1, q2, q3 = x[6], x[7], x[8], x[9]
+    n0 = p0 * q0 - p1 * q1 - p2 * q2 - p3 * q3
+    n1 = p0 * q1 + p1 * q0 + p2 * q3 - p3 * q2
+    n2 = p0 * q2 - p1 * q3 + p2 * q0 + p3 * q1
+    n3 = p0 * q3 + p1 * q2 - p2 * q1 + p3 * q0
+    nq = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
+    sgn = -1.0 if n0 / nq < 0.0 else 1.0
+    x[6], x[7], x[8], x[9] = sgn * (n0 / nq), sgn * (n1 / nq), sgn * (n2 / nq), sgn * (n3 / nq)
+    for i in range(3):
+        ba[i] += dx[9 + i]
+        bg[i] += dx[12 + i]
+
+
+@numba.njit(cache=True)
+def _update_k(x, P, ba, bg, acc, stats, Qc, cfg, nu, H, R, count_nis):
+    """Gated Kalman update with Joseph-form covariance, then feedback; True when accepted."""
+    _flush_k(x, P, acc, Qc, cfg)
+    m = nu.size
+    Ht = H.T.copy()
+    S = np.dot(np.dot(H, P), Ht) + R
+    d2 = np.dot(nu, np.linalg.solve(S, nu))
+    if count_nis:
+        stats[1] += d2 / m
+        stats[2] += 1.0
+    limit = cfg[_CFG_GATE2] * m
+    if d2 > limit:
+        stats[0] += 1.0
+        if not count_nis:
+            return False
+        stats[3] += 1.0
+        if stats[3] < cfg[_CFG_MAX_GATED]:
+            return False
+        # the filter, not the GNSS, has drifted: inflate P to put the innovation on the gate
+        P *= d2 / limit
+        S = np.dot(np.dot(H, P), Ht) + R
+    if count_nis:
+        stats[3] = 0.0
+    K = np.linalg.solve(S, np.dot(H, P)).T.copy()
+    dx = np.dot(K, nu)
+    ikh = np.eye(sd.N_STATES) - np.dot(K, H)
+    P[:, :] = np.dot(np.dot(ikh, P), ikh.T.copy()) + np.dot(np.dot(K, R), K.T.copy())
+    _feedback_k(x, ba, bg, dx)
+    return True
+
+
+@numba.njit(cache=True)
+def _update_position_k(x, P, ba, bg, acc, stats, Qc, cfg, lat, lon, h, sigma, dt_since):
+    r_m, r_n = sd.radii_nb(x[0])
+    nu = np.empty(3)
+    nu[0] = -((lat - x[0]) * (r_m + x[2]) + x[3] * dt_since)
+    nu[1] = -((lon - x[1]) * (r_n + x[2]) * math.cos(x[0]) + x[4] * dt_since)
+    nu[2] = -(-(h - x[2]) + x[5] * dt_since)
+    H = np.zeros((3, sd.N_STATES))
+    R = np.zeros((3, 3))
+    for i in range(3):
+        H[i, i] = 1.0
+        R[i, i] = sigma[i] ** 2
+    return _update_k(x, P, ba, bg, acc, stats, Qc, cfg, nu, H, R, True)
+
+
+@numba.njit(cache=True)
+def _update_velocity_k(x, P, ba, bg, acc, stats, Qc, cfg, vel, sigma):
+    nu = np.empty(3)
+    H = np.zeros((3, sd.N_STATES))
+    R = np.zeros((3, 3))
+    for i in range(3):
+        nu[i] = x[3 + i] - vel[i]
+        H[i, 3 + i] = 1.0
+        R[i, i] = sigma[i] ** 2
+    return _update_k(x, P, ba, bg, acc, stats, Qc, cfg, nu, H, R, False)
+
+
+@numba.njit(cache=True)
+def _update_zupt_k(x, P, ba, bg, acc, stats, Qc, cfg):
+    nu = x[3:6].copy()
+    H = np.zeros((3, sd.N_STATES))
+    R = np.zeros((3, 3))
+    for i in range(3):
+        H[i, 3 + i] = 1.0
+        R[i, i] = cfg[_CFG_ZUPT_VAR]
+    return _update_k(x, P, ba, bg, acc, stats, Qc, cfg, nu, H, R, False)
+
+
+@numba.njit(cache=True)
+def _update_nhc_k(x, P, ba, bg, acc, stats, Qc, cfg, imu_to_car):
+    rot = np.empty((3, 3))
+    sd.rotmat_nb(x[6:10], rot)
+    c = np.dot(imu_to_car, rot.T.copy())
+    v = x[3:6].copy()
+    v_car = np.dot(c, v)
+    sk = np.zeros((3, 3))
+    sk[0, 1], sk[0, 2], sk[1, 2] = -v[2], v[1], -v[0]  # [v×]
+    sk[1, 0], sk[2, 0], sk[2, 1] = v[2], -v[1], v[0]
+    csk = np.dot(c, sk)
+    H = np.zeros((2, sd.N_STATES))
+    R = np.zeros((2, 2))
+    for i in range(2):
+        for j in range(3):
+            H[i, 3 + j] = c[1 + i, j]
+            H[i, 6 + j] = csk[1 + i, j]
+        R[i, i] = cfg[_CFG_NHC_VAR]
+    return _update_k(x, P, ba, bg, acc, stats, Qc, cfg, v_car[1:3].copy(), H, R, False)
+
+
+@numba.njit(cache=True)
+def _run_k(t, gyro, accel, k_start, x, P, ba, bg, acc, stats, Qc, cfg, imu_to_car, rest,
+           g_t, g_lat, g_lon, g_h, g_vel, g_sig_pos, g_sig_vel, g_sats, gi, every, nhc_every,
+           out):
+    """The loop of :func:`run_loose_ekf`; returns (GNSS epochs used, output rows)."""
+    noq = np.zeros(4)
+    used = 0
+    n_out = 0
+    for k in range(k_start + 1, t.size):
+        if _predict_k(x, ba, bg, acc, t[k] - t[k - 1], gyro[k], accel[k], noq, cfg):
+            _flush_k(x, P, acc, Qc, cfg)
+        while gi < g_t.size and g_t[gi] <= t[k]:
+            if g_sats[gi] >= cfg[_CFG_MIN_SATS] and np.isfinite(g_lat[gi]):
+                lag = t[k] - g_t[gi]
+                ok = _update_position_k(x, P, ba, bg, acc, stats, Qc, cfg, g_lat[gi],
+                                        g_lon[gi], g_h[gi], g_sig_pos[gi], lag)
+                if np.isfinite(g_vel[gi, 0]) and np.isfinite(g_vel[gi, 1]) and \
+                        np.isfinite(g_vel[gi, 2]):
+                    ok_v = _update_velocity_k(x, P, ba, bg, acc, stats, Qc, cfg, g_vel[gi],
+                                              g_sig_vel[gi])
+                    ok = ok or ok_v
+                used += int(ok)
+            gi += 1
+        if (k - k_start) % nhc_every == 0:
+            speed = math.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5])
+            if cfg[_CFG_ZUPT] != 0.0 and rest[k] and speed < cfg[_CFG_ZUPT_MAX_SPEED]:
+                _update_zupt_k(x, P, ba, bg, acc, stats, Qc, cfg)
+            elif cfg[_CFG_NHC] != 0.0:
+                _update_nhc_k(x, P, ba, bg, acc, stats, Qc, cfg, imu_to_car)
+        if (k - k_start) % every == 0:
+            _flush_k(x, P, acc, Qc, cfg)
+            row = out[n_out]
+            row[0] = t[k]
+            row[1:11] = x
+            for i in range(3):
+                row[11 + i] = math.sqrt(P[i, i])
+                row[14 + i] = ba[i]
+                row[17 + i] = bg[i]
+            n_out += 1
+    return used, n_out
+
+
 class LooseEkf:
-    """Streaming closed-loop 15-state EKF (module docstring)."""
+    """Streaming closed-loop 15-state EKF (module docstring); the compiled kernels above."""
 
     def __init__(self, state0: sd.NavState, settings: LooseSettings | None = None,
                  gyro_bias_frd_radps=(0.0, 0.0, 0.0), accel_bias_frd_mps2=(0.0, 0.0, 0.0),
@@ -84,120 +307,64 @@ class LooseEkf:
         self.ins = sd.StrapdownNed(state0)
         self.gyro_bias = np.array(gyro_bias_frd_radps, float)
         self.accel_bias = np.array(accel_bias_frd_mps2, float)
-        self.imu_to_car = np.eye(3) if imu_to_car is None else np.asarray(imu_to_car, float)
+        self.imu_to_car = np.eye(3) if imu_to_car is None else np.array(imu_to_car, float)
         self.P = np.diag(np.concatenate([
             np.full(3, s.init_sigma_pos_m**2), np.full(3, s.init_sigma_vel_mps**2),
             [s.init_sigma_tilt_rad**2, s.init_sigma_tilt_rad**2, s.init_sigma_heading_rad**2],
             np.full(3, s.init_sigma_accel_bias_mps2**2),
             np.full(3, s.init_sigma_gyro_bias_radps**2)]))
         self.Qc = sd.noise_psd(s.error_model)
-        self._acc_dt = 0.0
-        self._acc_f = np.zeros(3)
-        self.gated = 0
-        self.nis_sum = 0.0  # Σ d²/dof of the GNSS position updates (gated or not)
-        self.nis_count = 0
-        self.gated_in_row = 0
+        self._cfg = _config(s)
+        self._acc = np.zeros(4)  # Σdt s, Σ f·dt FRD m/s since the last covariance step
+        self._stats = np.zeros(4)  # gated, Σ NIS/dof, NIS count, gated in a row
+        self._noq = np.zeros(4)
+
+    gated = property(lambda self: int(self._stats[0]),
+                     lambda self, v: self._stats.__setitem__(0, v))
+    nis_sum = property(lambda self: float(self._stats[1]),  # Σ d²/dof of GNSS position updates
+                       lambda self, v: self._stats.__setitem__(1, v))
+    nis_count = property(lambda self: int(self._stats[2]),
+                         lambda self, v: self._stats.__setitem__(2, v))
+    gated_in_row = property(lambda self: int(self._stats[3]),
+                            lambda self, v: self._stats.__setitem__(3, v))
 
     @property
     def state(self) -> sd.NavState:
         return self.ins.state
 
+    def _arrays(self):
+        """Arrays the kernels update in place (attributes made contiguous float64 first)."""
+        for name in ("P", "gyro_bias", "accel_bias", "Qc", "imu_to_car"):
+            setattr(self, name, np.ascontiguousarray(getattr(self, name), dtype=float))
+        return (self.ins._x, self.P, self.accel_bias, self.gyro_bias, self._acc, self._stats,
+                self.Qc, self._cfg)
+
     def predict(self, dt_s: float, gyro_frd_radps, accel_frd_mps2) -> None:
-        f = np.asarray(accel_frd_mps2, float) - self.accel_bias
-        self.ins.update(dt_s, np.asarray(gyro_frd_radps, float) - self.gyro_bias, f)
-        self._acc_dt += dt_s
-        self._acc_f += f * dt_s
-        if self._acc_dt >= 1.0 / self.settings.covariance_rate_hz - 1e-9:
-            self.flush()
+        x, P, ba, bg, acc, _, Qc, cfg = self._arrays()
+        if _predict_k(x, ba, bg, acc, float(dt_s), np.asarray(gyro_frd_radps, float),
+                      np.asarray(accel_frd_mps2, float), self._noq, cfg):
+            _flush_k(x, P, acc, Qc, cfg)
 
     def flush(self) -> None:
         """Propagate the covariance over the samples accumulated since the last call."""
-        if self._acc_dt <= 0.0:
-            return
-        st = self.ins.state
-        rot = quat_to_rotmat(st.quat_wxyz_frd2ned)
-        f_n = rot @ (self._acc_f / self._acc_dt)
-        F, G = sd.error_model_matrices(st.lat_rad, st.height_m, st.vel_ned_mps, f_n, rot,
-                                       self.settings.error_model)
-        self.P = sd.propagate_covariance(self.P, F, G, self.Qc, self._acc_dt)
-        self._acc_dt = 0.0
-        self._acc_f[:] = 0.0
-
-    def _update(self, nu, H, R, count_nis: bool = False) -> bool:
-        self.flush()
-        nu, H, R = np.atleast_1d(nu), np.atleast_2d(H), np.atleast_2d(R)
-        S = H @ self.P @ H.T + R
-        d2 = float(nu @ np.linalg.solve(S, nu))
-        if count_nis:
-            self.nis_sum += d2 / nu.size
-            self.nis_count += 1
-        limit = (self.settings.innovation_gate_sigma**2) * nu.size
-        if d2 > limit:
-            self.gated += 1
-            if not count_nis:
-                return False
-            self.gated_in_row += 1
-            if self.gated_in_row < self.settings.max_gated_in_row:
-                return False
-            # the filter, not the GNSS, has drifted (an outage longer than P says): inflate the
-            # covariance so that the innovation sits on the gate, then accept
-            self.P *= d2 / limit
-            S = H @ self.P @ H.T + R
-        if count_nis:
-            self.gated_in_row = 0
-        K = np.linalg.solve(S, H @ self.P).T
-        dx = K @ nu
-        ikh = np.eye(sd.N_STATES) - K @ H
-        self.P = ikh @ self.P @ ikh.T + K @ R @ K.T
-        self._feedback(dx)
-        return True
-
-    def _feedback(self, dx) -> None:
-        st = self.ins.state
-        r_m, r_n = radii_of_curvature_m(st.lat_rad)
-        lat = st.lat_rad - dx[0] / (r_m + st.height_m)
-        lon = st.lon_rad - dx[1] / ((r_n + st.height_m) * math.cos(st.lat_rad))
-        h = st.height_m + dx[2]
-        vel = st.vel_ned_mps - dx[3:6]
-        q = quat_normalize(quat_multiply(rotvec_to_quat(-dx[6:9]), st.quat_wxyz_frd2ned))
-        self.ins.state = sd.NavState(lat, lon, h, vel, q)
-        self.accel_bias += dx[9:12]
-        self.gyro_bias += dx[12:15]
+        x, P, _, _, acc, _, Qc, cfg = self._arrays()
+        _flush_k(x, P, acc, Qc, cfg)
 
     def update_position(self, lat_rad, lon_rad, height_m, sigma_ned_m, dt_since_s=0.0) -> bool:
-        st = self.ins.state
-        r_m, r_n = radii_of_curvature_m(st.lat_rad)
-        meas = np.array([(lat_rad - st.lat_rad) * (r_m + st.height_m),
-                         (lon_rad - st.lon_rad) * (r_n + st.height_m) * math.cos(st.lat_rad),
-                         -(height_m - st.height_m)]) + st.vel_ned_mps * dt_since_s
-        H = np.zeros((3, sd.N_STATES))
-        H[:, 0:3] = np.eye(3)
-        return self._update(-meas, H, np.diag(np.broadcast_to(np.asarray(sigma_ned_m, float),
-                                                              (3,)) ** 2), count_nis=True)
+        sig = np.broadcast_to(np.asarray(sigma_ned_m, float), (3,)).copy()
+        return bool(_update_position_k(*self._arrays(), float(lat_rad), float(lon_rad),
+                                       float(height_m), sig, float(dt_since_s)))
 
     def update_velocity(self, vel_ned_mps, sigma_mps, dt_since_s=0.0) -> bool:
-        st = self.ins.state
-        H = np.zeros((3, sd.N_STATES))
-        H[:, 3:6] = np.eye(3)
-        nu = st.vel_ned_mps - np.asarray(vel_ned_mps, float)
-        return self._update(nu, H, np.diag(np.broadcast_to(np.asarray(sigma_mps, float),
-                                                           (3,)) ** 2))
+        sig = np.broadcast_to(np.asarray(sigma_mps, float), (3,)).copy()
+        return bool(_update_velocity_k(*self._arrays(), np.asarray(vel_ned_mps, float), sig))
 
     def update_zupt(self) -> bool:
-        st = self.ins.state
-        H = np.zeros((3, sd.N_STATES))
-        H[:, 3:6] = np.eye(3)
-        return self._update(st.vel_ned_mps, H, np.eye(3) * self.settings.zupt_sigma_mps**2)
+        return bool(_update_zupt_k(*self._arrays()))
 
     def update_nhc(self) -> bool:
-        st = self.ins.state
-        rot = quat_to_rotmat(st.quat_wxyz_frd2ned)
-        c = self.imu_to_car @ rot.T
-        v_car = c @ st.vel_ned_mps
-        H = np.zeros((2, sd.N_STATES))
-        H[:, 3:6] = c[1:3]
-        H[:, 6:9] = (c @ _skew(st.vel_ned_mps))[1:3]
-        return self._update(v_car[1:3], H, np.eye(2) * self.settings.nhc_sigma_mps**2)
+        arrays = self._arrays()
+        return bool(_update_nhc_k(*arrays, self.imu_to_car))
 
 
 @dataclass
@@ -248,35 +415,27 @@ def run_loose_ekf(t_s, gyro_frd_radps, accel_frd_mps2, k_start: int, state0: sd.
     gi = int(np.searchsorted(g_t, t[k_start], side="right"))
     every = max(1, int(round((1.0 / s.covariance_rate_hz) / np.median(np.diff(t[:1000])))))
     nhc_every = max(1, int(round((1.0 / s.nhc_rate_hz) / np.median(np.diff(t[:1000])))))
-    out = []
-    used = 0
-    for k in range(k_start + 1, t.size):
-        ekf.predict(t[k] - t[k - 1], gyro[k], accel[k])
-        while gi < g_t.size and g_t[gi] <= t[k]:
-            if gnss.num_sats[gi] >= s.min_satellites and np.isfinite(gnss.lat_rad[gi]):
-                lag = t[k] - g_t[gi]
-                ok = ekf.update_position(gnss.lat_rad[gi], gnss.lon_rad[gi], gnss.height_m[gi],
-                                         gnss.sigma_pos_m[gi], lag)
-                if np.all(np.isfinite(gnss.vel_ned_mps[gi])):
-                    ok |= ekf.update_velocity(gnss.vel_ned_mps[gi], gnss.sigma_vel_mps[gi], lag)
-                used += int(ok)
-            gi += 1
-        if (k - k_start) % nhc_every == 0:
-            if s.zupt and rest[k] and (np.linalg.norm(ekf.state.vel_ned_mps)
-                                       < s.zupt_max_speed_mps):
-                ekf.update_zupt()
-            elif s.nhc:
-                ekf.update_nhc()
-        if (k - k_start) % every == 0:
-            ekf.flush()
-            st = ekf.state
-            out.append((t[k], st.lat_rad, st.lon_rad, st.height_m, *st.vel_ned_mps,
-                        *st.quat_wxyz_frd2ned, *np.sqrt(np.diag(ekf.P)[0:3]), *ekf.accel_bias,
-                        *ekf.gyro_bias))
-    o = np.array(out).reshape(-1, 20)
+    n = np.asarray(gnss.lat_rad).size
+
+    def per_epoch3(a):  # (n,) or (n, 3) or scalar → (n, 3)
+        a = np.asarray(a, float)
+        return np.ascontiguousarray(np.broadcast_to(a[:, None] if a.ndim == 1 else a, (n, 3)))
+
+    x, P, ba, bg, acc, stats, Qc, cfg = ekf._arrays()
+    out = np.empty((max(0, (t.size - 1 - k_start) // every), 20))
+    used, n_out = _run_k(
+        np.ascontiguousarray(t), np.ascontiguousarray(gyro), np.ascontiguousarray(accel),
+        int(k_start), x, P, ba, bg, acc, stats, Qc, cfg, ekf.imu_to_car, np.ascontiguousarray(rest),
+        np.ascontiguousarray(g_t), np.ascontiguousarray(gnss.lat_rad, dtype=float),
+        np.ascontiguousarray(gnss.lon_rad, dtype=float),
+        np.ascontiguousarray(gnss.height_m, dtype=float),
+        np.ascontiguousarray(np.reshape(np.asarray(gnss.vel_ned_mps, float), (n, 3))),
+        per_epoch3(gnss.sigma_pos_m), per_epoch3(gnss.sigma_vel_mps),
+        np.ascontiguousarray(gnss.num_sats, dtype=float), gi, every, nhc_every, out)
+    o = out[:n_out]
     nis = ekf.nis_sum / ekf.nis_count if ekf.nis_count else float("nan")
     return LooseResult(o[:, 0], o[:, 1], o[:, 2], o[:, 3], o[:, 4:7], o[:, 7:11], o[:, 11:14],
-                       o[:, 14:17], o[:, 17:20], used, nis)
+                       o[:, 14:17], o[:, 17:20], int(used), nis)
 
 
 def heading_by_hypotheses(t_s, gyro_frd_radps, accel_frd_mps2, k_start: int,

@@ -392,3 +392,91 @@ def static_error_covariance(P0, lat_rad: float, height_m: float, quat_wxyz_frd2n
         P = phi @ P @ phi.T + qd
         out[k + 1] = P
     return np.arange(n + 1) * dt_s, out
+
+
+# ------------------------------------------------------------------------------------------
+# compiled error model (same equations as error_model_matrices / propagate_covariance, for the
+# per-interval covariance step of the loose EKF)
+# ------------------------------------------------------------------------------------------
+_E2 = WGS84_E2
+_A = WGS84_A_M
+_FLAT = _earth.WGS84_F
+_MR = float(_earth._M_RATIO)
+
+
+@numba.njit(cache=True)
+def gravity_nb(lat_rad, height_m):
+    """:func:`estimators.earth.normal_gravity_mps2` for scalars, written term by term like it."""
+    s2 = math.sin(lat_rad) ** 2
+    g0 = _GE * (1.0 + _SOM_K * s2) / math.sqrt(1.0 - _E2 * s2)
+    corr = (1.0 - 2.0 / _A * (1.0 + _FLAT + _MR - 2.0 * _FLAT * s2) * height_m
+            + 3.0 * height_m**2 / _A**2)
+    return g0 * corr
+
+
+@numba.njit(cache=True)
+def radii_nb(lat_rad):
+    """:func:`estimators.earth.radii_of_curvature_m` for a scalar: (R_M, R_N) m."""
+    s2 = math.sin(lat_rad) ** 2
+    w = math.sqrt(1.0 - _E2 * s2)
+    return _A * (1.0 - _E2) / w**3, _A / w
+
+
+@numba.njit(cache=True)
+def rotmat_nb(q, rot):
+    """:func:`estimators.frames.quat_to_rotmat` of one quaternion (w, x, y, z) into ``rot``."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    rot[0, 0] = 1.0 - 2.0 * (y * y + z * z)
+    rot[0, 1] = 2.0 * (x * y - w * z)
+    rot[0, 2] = 2.0 * (x * z + w * y)
+    rot[1, 0] = 2.0 * (x * y + w * z)
+    rot[1, 1] = 1.0 - 2.0 * (x * x + z * z)
+    rot[1, 2] = 2.0 * (y * z - w * x)
+    rot[2, 0] = 2.0 * (x * z - w * y)
+    rot[2, 1] = 2.0 * (y * z + w * x)
+    rot[2, 2] = 1.0 - 2.0 * (x * x + y * y)
+
+
+@numba.njit(cache=True)
+def error_model_fill(F, G, lat_rad, height_m, vel_ned_mps, f_n, rot, accel_bias_tau_s,
+                     gyro_bias_tau_s):
+    """Compiled :func:`error_model_matrices`: fills ``F`` (15×15) and ``G`` (15×12) (zeroed)."""
+    F[:, :] = 0.0
+    G[:, :] = 0.0
+    sl, cl = math.sin(lat_rad), math.cos(lat_rad)
+    r_m, r_n = radii_nb(lat_rad)
+    vn, ve = vel_ned_mps[0], vel_ned_mps[1]
+    wie0, wie2 = EARTH_RATE_RADPS * cl, -EARTH_RATE_RADPS * sl
+    wen0 = ve / (r_n + height_m)
+    wen1 = -vn / (r_m + height_m)
+    wen2 = -ve * math.tan(lat_rad) / (r_n + height_m)
+    a0, a1, a2 = 2.0 * wie0 + wen0, wen1, 2.0 * wie2 + wen2  # −[a×]
+    b0, b1, b2 = wie0 + wen0, wen1, wie2 + wen2  # −[b×]
+    for i in range(3):
+        F[i, 3 + i] = 1.0
+        F[9 + i, 9 + i] = -1.0 / accel_bias_tau_s
+        F[12 + i, 12 + i] = -1.0 / gyro_bias_tau_s
+        G[9 + i, 6 + i] = 1.0
+        G[12 + i, 9 + i] = 1.0
+        for j in range(3):
+            F[3 + i, 9 + j] = rot[i, j]
+            F[6 + i, 12 + j] = rot[i, j]
+            G[3 + i, j] = rot[i, j]
+            G[6 + i, 3 + j] = rot[i, j]
+    F[3, 4], F[3, 5], F[4, 3], F[4, 5], F[5, 3], F[5, 4] = a2, -a1, -a2, a0, a1, -a0
+    F[3, 7], F[3, 8], F[4, 6] = f_n[2], -f_n[1], -f_n[2]
+    F[4, 8], F[5, 6], F[5, 7] = f_n[0], f_n[1], -f_n[0]
+    F[6, 7], F[6, 8], F[7, 6], F[7, 8], F[8, 6], F[8, 7] = b2, -b1, -b2, b0, b1, -b0
+    F[5, 2] = 2.0 * gravity_nb(lat_rad, height_m) / _A
+
+
+@numba.njit(cache=True)
+def propagate_covariance_nb(P, F, G, Qc, dt_s):
+    """Compiled :func:`propagate_covariance` (``Φ P Φᵀ + Q_k``, :func:`discretize`), in place."""
+    n = F.shape[0]
+    fd = F * dt_s
+    phi = np.eye(n) + fd + np.dot(0.5 * fd, fd)
+    gqg = np.dot(np.dot(G, Qc), G.T.copy())
+    phit = phi.T.copy()
+    qd = 0.5 * (np.dot(np.dot(phi, gqg), phit) + gqg) * dt_s
+    P[:, :] = np.dot(np.dot(phi, P), phit) + qd
