@@ -7,7 +7,8 @@ are built first and not timed; timed: the along-track inputs (eq. 6.7–6.10) an
 :func:`estimators.ins.tight_ekf.run_tight_ekf` (INS at 100 Hz, filter at 10 Hz, GNSS at 1 Hz,
 all satellites, Doppler + pseudorange, baro, ZUPT at the attitude filter's rest flags, heading
 state initialised from the first SPP course), warm
-(a first short run compiles the kernels).
+(a first short run compiles the kernels); separately, the vehicle stage's SPP of every epoch
+(:func:`navscope.stages.vehicle.spp_fixes`: one vectorised satellite-state call, WLS per epoch).
 """
 
 from __future__ import annotations
@@ -72,9 +73,14 @@ def main() -> None:
           f"{dt:.2f} s wall, {cpu:.2f} s CPU ({cpu / n * 1e6:.2f} µs/sample; budget 5 s/h) "
           f"[setup not timed: {build_s:.1f} s]")
     h = n / 360000
+    c0 = time.process_time()
+    spp_all = spp_fixes(raw, sim.nav.ephemerides, sim.nav.iono_alpha, sim.nav.iono_beta)
+    cpu_spp = time.process_time() - c0
+    print(f"SPP fixes: {spp_all.t_s.size} epochs, {cpu_spp:.2f} s CPU")
     write_json(args.json, __file__, [
         figure("vehicle_ins_tight_ekf_cpu_s_per_h", "s", cpu / h),
         figure("vehicle_ins_tight_ekf_wall_s_per_h", "s", dt / h),
+        figure("vehicle_spp_fixes_cpu_s_per_h", "s", cpu_spp / h),
     ])
 
 

@@ -163,3 +163,83 @@ def test_heading_state_initialisation_and_zero_rate_update():
         ekf.predict_covariance(0.1, np.array([1.0, 0.0, 0.0]))
         ekf.update_zaru(rate, 0.1)
     assert ekf.x[te.HEAD_RATE] == pytest.approx(rate, rel=0.1)
+
+
+def test_compiled_gnss_rows_match_the_numpy_models():
+    """The scalar (numba) GNSS measurement rows of update_gnss against the vectorised numpy
+    models: curvilinear position, Sagnac-rotated range, Klobuchar + Saastamoinen/Niell, C/N0
+    noise, Doppler projection and the geometry decision."""
+    from estimators.earth import ned_to_geodetic
+    from estimators.gnss.atmosphere import klobuchar_delay_m, tropo_delay_m
+    from estimators.gnss.geodesy import geodetic_to_ecef, rot_ecef_to_ned
+    from estimators.gnss.pvt import pseudorange_sigma_m
+    from estimators.gnss.time import C_MPS, OMEGA_E_RADPS
+
+    rng = np.random.default_rng(3)
+    origin = (0.76, 0.02, 150.0)
+    alpha_k, beta_k = (1.1e-8, 1.5e-8, -6e-8, -6e-8), (9e4, 9.8e4, -6.5e4, -5.2e5)
+    s = te.TightSettings(iono_alpha=alpha_k, iono_beta=beta_k)
+    ekf = te.TightEkf(s, origin, te.TightInit(*origin, speed_mps=12.0, clock_bias_m=3e4))
+    ekf.x[0:3] = [1200.0, -800.0, -25.0]
+    ekf.u_in = np.array([0.6, 0.8, 0.0])
+    ekf.accel_now = 0.7
+    lat, lon, h = ned_to_geodetic(ekf.x[0:3], *origin)
+    got = te._ned_to_geodetic1(*ekf.x[0:3], *origin)
+    np.testing.assert_allclose(got, (lat, lon, h), rtol=0, atol=1e-12)
+    user = geodetic_to_ecef(lat, lon, h)
+    rot = rot_ecef_to_ned(lat, lon)
+    # six satellites at 20 200 km altitude over the user, one below the mask
+    el = np.radians([70.0, 40.0, 25.0, 12.0, 8.0, 2.0])
+    az = np.radians([10.0, 100.0, 200.0, 300.0, 45.0, 150.0])
+    d_ned = np.column_stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), -np.sin(el)])
+    sp = user + 2.2e7 * (d_ned @ rot)
+    sv = rng.normal(0.0, 2000.0, (6, 3))
+    pr = np.linalg.norm(sp - user, axis=1) + 3e4 + rng.normal(0, 5, 6)
+    dop = rng.normal(0, 2000.0, 6)
+    dop[1] = np.nan
+    cn0 = np.array([45.0, 38.0, np.nan, 30.0, 41.0, 44.0])
+    clk, drf = rng.normal(0, 1e-4, 6), rng.normal(0, 1e-11, 6)
+    pitch, heading = 0.02, 0.9
+    n = 6
+    z, hh, R = np.empty(2 * n), np.empty(2 * n), np.empty(2 * n)
+    H = np.empty((2 * n, te.N_STATES))
+    kinds = np.empty(2 * n, np.int64)
+    info = np.empty(3)
+    nr = te._gnss_rows_nb(ekf.x, ekf.P, ekf._origin_arr, pr, sp, sv, dop, cn0, clk, drf,
+                          2e5, pitch, heading, True, True, ekf._iono_alpha, ekf._iono_beta,
+                          ekf.u_in, ekf.accel_now, False, ekf.heading_sigma_rad, ekf._gnss_prm,
+                          z, hh, H, R, kinds, info)
+    # numpy reference
+    cb, v = ekf.x[te.CLK_BIAS], ekf.x[te.V_AT]
+    ang = OMEGA_E_RADPS * (pr - cb) / C_MPS
+    ca, sa = np.cos(ang), np.sin(ang)
+    pos = np.column_stack([ca * sp[:, 0] + sa * sp[:, 1], -sa * sp[:, 0] + ca * sp[:, 1],
+                           sp[:, 2]])
+    vel = np.column_stack([ca * sv[:, 0] + sa * sv[:, 1], -sa * sv[:, 0] + ca * sv[:, 1],
+                           sv[:, 2]])
+    rg = np.linalg.norm(pos - user, axis=1)
+    e = (pos - user) / rg[:, None]
+    en = e @ rot.T
+    el_c = np.arcsin(-en[:, 2])
+    az_c = np.arctan2(en[:, 1], en[:, 0])
+    vis = el_c >= np.radians(s.elevation_mask_deg)
+    assert info[0] == vis.sum() == 5
+    zp = (pr + C_MPS * clk - klobuchar_delay_m(lat, lon, el_c, az_c % (2 * np.pi), 2e5, alpha_k,
+                                               beta_k) - tropo_delay_m(lat, h, el_c))[vis]
+    rp = pseudorange_sigma_m(cn0, s.pseudorange_sigma_m, s.cn0_ref_dbhz)[vis] ** 2 \
+        + (s.imu_sync_sigma_s * v) ** 2
+    np.testing.assert_allclose(z[:5], zp, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(hh[:5], rg[vis] + cb, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(H[:5, 0:3], -en[vis], rtol=0, atol=1e-13)
+    np.testing.assert_allclose(R[:5], rp, rtol=1e-12)
+    u = np.array([np.cos(pitch) * np.cos(heading), np.cos(pitch) * np.sin(heading),
+                  -np.sin(pitch)])
+    dok = vis & np.isfinite(dop)
+    a_ = en @ u
+    assert nr == 5 + dok.sum() and np.all(kinds[:5] == 0) and np.all(kinds[5:nr] == 1)
+    assert info[2] == pytest.approx(np.ptp(a_[dok]), abs=1e-13)
+    assert bool(info[1]) == te.geometry_ok(a_[dok], s.geometry_min_alpha_difference)
+    zd = te.LAMBDA_L1_M * dop + np.sum(e * vel, axis=1) - C_MPS * drf
+    np.testing.assert_allclose(z[5:nr], zd[dok], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(hh[5:nr], a_[dok] * v - ekf.x[te.CLK_DRIFT], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(H[5:nr, te.V_AT], a_[dok], rtol=0, atol=1e-13)

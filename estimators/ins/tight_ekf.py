@@ -92,6 +92,12 @@ heading state is initialised (``heading_sigma_deg`` with ``heading_state = False
 Divergence: GNSS rows are gated at ``innovation_gate_sigma``; when most rows of an epoch — or
 most rows of one measurement type (≥ 3) — fail, the filter rather than the measurements is
 wrong: P is inflated by the median NIS and the rows are used.
+
+Compiled (numba, issue #12): the filter steps between GNSS/baro events (:func:`_advance_nb`:
+INS segments, prediction, ZUPT/zero-rate/INS-speed updates, outputs), the GNSS rows of an epoch
+(:func:`_gnss_rows_nb`, the scalar atmosphere models of :mod:`estimators.gnss._pvt_kernel`) and
+the gated batch update (:func:`_batch_update_nb`); the event logic stays in Python. Same
+arithmetic as the numpy forms up to rounding (tests/test_tight_ekf.py checks the rows).
 """
 
 from __future__ import annotations
@@ -103,15 +109,18 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+from estimators.attitude import _numba_cache
 from estimators.earth import geodetic_to_ned, ned_to_geodetic
-from estimators.gnss.atmosphere import klobuchar_delay_m, tropo_delay_m
-from estimators.gnss.geodesy import geodetic_to_ecef, rot_ecef_to_ned
+from estimators.gnss import _pvt_kernel
+from estimators.gnss._pvt_kernel import klobuchar_m, tropo_site, tropo_slant
+from estimators.gnss.geodesy import WGS84_A_M, WGS84_E2
 from estimators.gnss.orbit import as_table, satellite_state, select_index_table, transmit_time
-from estimators.gnss.pvt import pseudorange_sigma_m
 from estimators.gnss.raw_sim import ClockAllan, clock_process_noise_s2
 from estimators.gnss.time import C_MPS, F_L1_HZ, OMEGA_E_RADPS
 
 from .along_track import AlongTrackInputs
+
+_numba_cache.drop_stale(__file__, _pvt_kernel.__file__)  # the kernels call _pvt_kernel's
 
 N_STATES = 13
 (P_N, P_E, P_D, V_AT, SF, BIAS, BIAS_RATE, CLK_BIAS, CLK_DRIFT, TILT_N, TILT_E, HEAD,
@@ -430,6 +439,296 @@ def _scalar_update_nb(x, P, H, nu, r):
     P[:, :] = ikh @ P @ ikh.T + np.outer(k, k) * r
 
 
+@numba.njit(cache=True)
+def _batch_update_nb(x, P, z, h, H, R, groups, gate, gnss, gate_sigma, rejected_in_row,
+                     max_rejected, used):
+    """Gated batch update of :meth:`TightEkf._update` (Joseph form), in place on ``x``, ``P``
+    and the ``used`` mask. ``groups`` (rows,) int ≥ 0 or all −1. Returns (rows gated,
+    divergences detected, rejected_in_row)."""
+    m = z.size
+    n = x.size
+    nu = z - h
+    PHt = P @ H.T
+    s_diag = np.empty(m)
+    for i in range(m):
+        acc = 0.0
+        for j in range(n):
+            acc += H[i, j] * PHt[j, i]
+        s_diag[i] = acc + R[i]
+    used[:] = True
+    n_gated = 0
+    n_div = 0
+    if gate:
+        n_used = 0
+        for i in range(m):
+            used[i] = abs(nu[i]) <= gate_sigma * math.sqrt(s_diag[i])
+            n_used += used[i]
+        rejected = n_used < 0.5 * m
+        if gnss:
+            rejected_in_row = rejected_in_row + 1 if rejected else 0
+        if rejected and (m >= 3 or rejected_in_row >= max_rejected):
+            used[:] = True
+            f = math.sqrt(float(np.median(nu**2 / s_diag)))
+            P[0:7, :] *= f
+            P[:, 0:7] *= f
+            PHt = P @ H.T
+            n_div += 1
+            rejected_in_row = 0
+        elif groups[0] >= 0:
+            for g in np.unique(groups):
+                msk = groups == g
+                n_g = msk.sum()
+                if n_g >= 3 and used[msk].sum() < 0.5 * n_g:
+                    used[msk] = True
+                    f = math.sqrt(float(np.median(nu[msk] ** 2 / s_diag[msk])))
+                    P[0:9, :] *= f
+                    P[:, 0:9] *= f
+                    PHt = P @ H.T
+                    for i in range(m):
+                        acc = 0.0
+                        for j in range(n):
+                            acc += H[i, j] * PHt[j, i]
+                        s_diag[i] = acc + R[i]
+                    n_div += 1
+        for i in range(m):
+            n_gated += not used[i]
+    if not used.any():
+        return n_gated, n_div, rejected_in_row
+    idx = np.flatnonzero(used)
+    Hu = np.ascontiguousarray(H[idx])
+    Ru = R[idx]
+    nuu = nu[idx]
+    PHu = np.ascontiguousarray(PHt[:, idx])
+    S = Hu @ PHu + np.diag(Ru)
+    K = np.linalg.solve(S, np.ascontiguousarray(PHu.T)).T.copy()
+    x += K @ nuu
+    ikh = np.eye(n) - K @ Hu
+    P[:, :] = ikh @ P @ ikh.T + K @ np.diag(Ru) @ K.T
+    return n_gated, n_div, rejected_in_row
+
+
+@numba.njit(cache=True)
+def _gnss_rows_nb(x, P, origin, pr, sp, sv, dop, cn0, sclk, sdrift, tow, pitch, heading,
+                  use_pr, iono, alpha_k, beta_k, u_in, accel_now, heading_ready, heading_sigma,
+                  gp, z, h, H, R, kinds, info):
+    """Pseudorange/Doppler rows of :meth:`TightEkf.update_gnss` for the selected satellites
+    (arrays of the epoch's selection): Sagnac-rotated geometry at the filter position, Klobuchar
+    (``iono``) and Saastamoinen/Niell troposphere (:mod:`estimators.gnss._pvt_kernel`, the scalar
+    forms of :mod:`estimators.gnss.atmosphere`). ``gp``: elevation mask (rad), pseudorange σ (m),
+    Doppler σ (Hz), C/N0 reference, IMU sync σ (s), stationary speed, min α difference,
+    geometry criterion (0/1). Fills z, h, H, R, kinds (rows) and ``info`` = (n_selected,
+    geometry_ok, alpha_spread); returns the number of rows."""
+    lat, lon, hgt = _ned_to_geodetic1(x[0], x[1], x[2], origin[0], origin[1], origin[2])
+    sl, cl = math.sin(lat), math.cos(lat)
+    so, co = math.sin(lon), math.cos(lon)
+    nrad = WGS84_A_M / math.sqrt(1.0 - WGS84_E2 * sl**2)
+    ux = (nrad + hgt) * cl * co
+    uy = (nrad + hgt) * cl * so
+    uz = (nrad * (1.0 - WGS84_E2) + hgt) * sl
+    rot = np.array([[-sl * co, -sl * so, cl], [-so, co, 0.0], [-(cl * co), -(cl * so), -sl]])
+    cb = x[CLK_BIAS]
+    ns = pr.size
+    e = np.empty((ns, 3))
+    e_ned = np.empty((ns, 3))
+    rng = np.empty(ns)
+    el = np.empty(ns)
+    az = np.empty(ns)
+    erv = np.empty(ns)
+    vis = np.empty(ns, np.bool_)
+    n_vis = 0
+    for i in range(ns):
+        ang = OMEGA_E_RADPS * ((pr[i] - cb) / C_MPS)
+        ca, sa = math.cos(ang), math.sin(ang)
+        px = ca * sp[i, 0] + sa * sp[i, 1] - ux
+        py = -sa * sp[i, 0] + ca * sp[i, 1] - uy
+        pz = sp[i, 2] - uz
+        vx = ca * sv[i, 0] + sa * sv[i, 1]
+        vy = -sa * sv[i, 0] + ca * sv[i, 1]
+        vz = sv[i, 2]
+        rng[i] = math.sqrt(px * px + py * py + pz * pz)
+        e[i, 0], e[i, 1], e[i, 2] = px / rng[i], py / rng[i], pz / rng[i]
+        erv[i] = e[i, 0] * vx + e[i, 1] * vy + e[i, 2] * vz
+    for i in range(ns):
+        for j in range(3):
+            e_ned[i, j] = e[i, 0] * rot[j, 0] + e[i, 1] * rot[j, 1] + e[i, 2] * rot[j, 2]
+        el[i] = math.asin(min(max(-e_ned[i, 2], -1.0), 1.0))
+        az[i] = math.atan2(e_ned[i, 1], e_ned[i, 0])
+        vis[i] = el[i] >= gp[0]
+        n_vis += vis[i]
+    info[0] = n_vis
+    info[1] = 0.0
+    info[2] = np.nan
+    if n_vis == 0:
+        return 0
+    cth, sth = math.cos(pitch), math.sin(pitch)
+    u0, u1, u2 = cth * math.cos(heading), cth * math.sin(heading), -sth
+    v = x[V_AT]
+    nr = 0
+    if use_pr:
+        coef = np.empty(6)
+        t_ok, zhd, zwd = tropo_site(lat, hgt, 0.5, coef)
+        for i in range(ns):
+            if not vis[i]:
+                continue
+            tropo = tropo_slant(max(el[i], 0.01), hgt, zhd, zwd, coef) if t_ok else 0.0
+            ion = (klobuchar_m(lat, lon, el[i], az[i] % (2 * np.pi), tow, alpha_k, beta_k,
+                               F_L1_HZ) if iono else 0.0)
+            sc = 10.0 ** ((gp[3] - cn0[i]) / 20.0) if np.isfinite(cn0[i]) else 1.0
+            sig = gp[1] * sc
+            H[nr, :] = 0.0
+            H[nr, 0:3] = -e_ned[i]
+            H[nr, CLK_BIAS] = 1.0
+            z[nr] = pr[i] + C_MPS * sclk[i] - ion - tropo
+            h[nr] = rng[i] + cb
+            R[nr] = sig**2 + (gp[4] * v) ** 2
+            kinds[nr] = 0
+            nr += 1
+    n_dop = 0
+    amin, amax = np.inf, -np.inf
+    alpha = np.empty(ns)
+    for i in range(ns):
+        alpha[i] = e_ned[i, 0] * u0 + e_ned[i, 1] * u1 + e_ned[i, 2] * u2
+        if np.isfinite(dop[i]) and vis[i]:
+            n_dop += 1
+            amin = min(amin, alpha[i])
+            amax = max(amax, alpha[i])
+    if n_dop == 0:
+        return nr
+    moving = abs(v) >= gp[5]
+    spread = amax - amin if n_dop >= 2 else 0.0
+    info[2] = spread
+    ok_geom = (not moving) or (n_dop >= 2 and spread >= gp[6])
+    info[1] = 1.0 if ok_geom else 0.0
+    if not (ok_geom or gp[7] == 0.0):
+        return nr
+    head_upd = heading_ready and n_dop >= 3
+    sig_head = (math.hypot(heading_sigma, math.sqrt(P[HEAD, HEAD]))
+                if heading_ready and not head_upd else heading_sigma)
+    for i in range(ns):
+        if not (np.isfinite(dop[i]) and vis[i]):
+            continue
+        sc = 10.0 ** ((gp[3] - cn0[i]) / 20.0) if np.isfinite(cn0[i]) else 1.0
+        sig_hz = gp[2] * sc
+        dalpha = math.cos(el[i]) * cth * abs(math.sin(az[i] - heading))
+        model = v * dalpha * sig_head
+        H[nr, :] = 0.0
+        H[nr, V_AT] = alpha[i]
+        H[nr, CLK_DRIFT] = -1.0
+        H[nr, TILT_N] = e_ned[i, 2] * v * u_in[1]
+        H[nr, TILT_E] = -e_ned[i, 2] * v * u_in[0]
+        if head_upd:
+            H[nr, HEAD] = v * (e_ned[i, 0] * u1 - e_ned[i, 1] * u0)
+        z[nr] = LAMBDA_L1_M * dop[i] + erv[i] - C_MPS * sdrift[i]
+        h[nr] = alpha[i] * v - x[CLK_DRIFT]
+        R[nr] = (LAMBDA_L1_M * sig_hz) ** 2 + model**2 + (gp[4] * accel_now * alpha[i]) ** 2
+        kinds[nr] = 1
+        nr += 1
+    return nr
+
+
+@numba.njit(cache=True)
+def _radii(lat):
+    """(R_M, R_N) m, scalar :func:`estimators.earth.radii_of_curvature_m`."""
+    w = math.sqrt(1.0 - WGS84_E2 * math.sin(lat) ** 2)
+    return WGS84_A_M * (1.0 - WGS84_E2) / w**3, WGS84_A_M / w
+
+
+@numba.njit(cache=True)
+def _ned_to_geodetic1(n_m, e_m, d_m, lat0, lon0, h0):
+    """Scalar :func:`estimators.earth.ned_to_geodetic` (rad, rad, m), same iteration."""
+    h = h0 - d_m
+    lat = lat0 + n_m / (_radii(lat0)[0] + h)
+    r_m, r_n = _radii(0.5 * (lat0 + lat))
+    lat = lat0 + n_m / (r_m + h)
+    r_m, r_n = _radii(0.5 * (lat0 + lat))
+    lat = lat0 + n_m / (r_m + h)
+    lon = lon0 + e_m / ((r_n + h) * math.cos(0.5 * (lat0 + lat)))
+    return lat, lon, h
+
+
+@numba.njit(cache=True)
+def _feedback_nb(x, st):
+    """:meth:`TightEkf._feedback` on the packed scalars ``st`` (see :func:`_advance_nb`)."""
+    st[0] -= x[BIAS]
+    st[2] += x[BIAS]
+    x[BIAS] = 0.0
+    st[1] += x[BIAS_RATE]
+    x[BIAS_RATE] = 0.0
+
+
+@numba.njit(cache=True)
+def _advance_nb(t, a, u, rest, t_start, t_end, step, n_out, ep_t, baro_t, x, P, prm, sig_r,
+                st, ist, u_in, dp, um, out_t, out_x, out_sig, out_vins, out_acc, out_tilt):
+    """Filter steps of :func:`run_tight_ekf` from step ``ist[0]``: INS segments and covariance
+    prediction up to the next event, then the ZUPT/zero-rate/INS-speed updates and the outputs
+    of each step. Returns 1 (GNSS epoch ``ist[2]``) or 2 (baro sample ``ist[3]``) at an event
+    inside a step — the caller processes it and calls again, which resumes that step — and 0 at
+    the end. Packed state: ``st`` = (v_ins, accel feedback, speed correction, accel_now, tt,
+    t_prev, has psi_prev, psi_prev, heading_ready), ``ist`` = (j, k, ie, ib); ``sig_r`` = (INS
+    speed σ² m²/s², ZUPT σ² m²/s², gyro noise density rad²/s)."""
+    n = t.size
+    hrow = np.zeros(N_STATES)
+    j, k, ie, ib = ist[0], ist[1], ist[2], ist[3]
+    kk = ep_t.size
+    while j < n_out:
+        t_next = t_start + (j + 1) * step if j + 1 < n_out else t_end
+        while True:
+            tt = st[4]
+            t_gnss = (ep_t[ie] - x[CLK_BIAS] / C_MPS) if ie < kk else np.inf
+            t_baro = baro_t[ib] if ib < baro_t.size else np.inf
+            t_ev = min(t_gnss, t_baro, t_next)
+            dp[:] = 0.0
+            v_ins, k_new = _segment(t, a, u, k, tt, t_ev, st[0], st[1], x[SF], x[TILT_N],
+                                    x[TILT_E], x[HEAD], dp, um)
+            ki = min(k, n - 1)
+            u_in[:] = u[ki]
+            st[3] = a[ki] - (st[1] + G_MPS2 * (x[TILT_E] * u_in[0] - x[TILT_N] * u_in[1]))
+            st[0] = v_ins
+            x[0] += dp[0]
+            x[1] += dp[1]
+            x[2] += dp[2]
+            if t_ev - tt > 0.0:
+                _predict_nb(x, P, t_ev - tt, um[0], um[1], prm)
+            k = k_new
+            st[4] = t_ev
+            if t_ev == t_next:
+                break
+            ist[0], ist[1], ist[2], ist[3] = j, k, ie, ib
+            return 1 if t_ev == t_gnss else 2
+        tt = st[4]
+        kr = min(max(k - 1, 0), n - 1)
+        psi_now = math.atan2(u[kr, 1], u[kr, 0])
+        if rest[kr]:
+            hrow[:] = 0.0
+            hrow[V_AT] = 1.0
+            _scalar_update_nb(x, P, hrow, -x[V_AT], sig_r[1])
+            _feedback_nb(x, st)
+            if st[6] > 0.0:
+                dpsi = (psi_now - st[7] + math.pi) % (2.0 * math.pi) - math.pi
+                dt = tt - st[5]
+                if st[8] > 0.0 and dt > 0.0:
+                    hrow[:] = 0.0
+                    hrow[HEAD_RATE] = 1.0
+                    _scalar_update_nb(x, P, hrow, dpsi / dt - x[HEAD_RATE], sig_r[2] / dt)
+                    _feedback_nb(x, st)
+        st[7], st[5], st[6] = psi_now, tt, 1.0
+        hrow[:] = 0.0
+        hrow[V_AT], hrow[SF], hrow[BIAS] = 1.0 + x[SF], x[V_AT], 1.0
+        _scalar_update_nb(x, P, hrow, st[0] - ((1.0 + x[SF]) * x[V_AT] + x[BIAS]), sig_r[0])
+        _feedback_nb(x, st)
+        out_t[j] = tt
+        out_x[j] = x
+        for i in range(N_STATES):
+            out_sig[j, i] = math.sqrt(max(P[i, i], 0.0))
+        out_vins[j] = st[0]
+        tilt = x[TILT_E] * u_in[0] - x[TILT_N] * u_in[1]
+        out_acc[j] = st[1] + G_MPS2 * tilt
+        out_tilt[j] = tilt
+        j += 1
+    ist[0], ist[1], ist[2], ist[3] = j, k, ie, ib
+    return 0
+
+
 class TightEkf:
     """Streaming 9-state EKF (module docstring). Time axis: the IMU's (s)."""
 
@@ -480,6 +779,15 @@ class TightEkf:
         self.heading_sigma_rad = math.radians(s.heading_unknown_sigma_deg if s.heading_state
                                               else s.heading_sigma_deg)
         self._prm[9] = self.heading_sigma_rad
+        self._origin_arr = np.array(self.origin)
+        self._iono_alpha = np.asarray(s.iono_alpha if s.iono_alpha is not None else [0.0] * 4,
+                                      float)
+        self._iono_beta = np.asarray(s.iono_beta if s.iono_beta is not None else [0.0] * 4,
+                                     float)
+        self._gnss_prm = np.array([math.radians(s.elevation_mask_deg), s.pseudorange_sigma_m,
+                                   s.doppler_sigma_hz, s.cn0_ref_dbhz, s.imu_sync_sigma_s,
+                                   s.stationary_speed_mps, s.geometry_min_alpha_difference,
+                                   float(s.geometry_criterion)])
 
     # ---------------------------------------------------------------------------- predict
     def predict_covariance(self, dt: float, u_mean, u_in_mean=None) -> None:
@@ -504,49 +812,20 @@ class TightEkf:
         measurement type of each row (pseudorange/Doppler): the divergence test below also runs
         per type, so that a filter whose position has diverged while its speed agrees with the
         Dopplers is recognised (all pseudoranges gated, Dopplers accepted)."""
-        z, h, H, R = np.atleast_1d(z), np.atleast_1d(h), np.atleast_2d(H), np.atleast_1d(R)
-        nu = z - h
-        PHt = self.P @ H.T
-        S_diag = np.einsum("ij,ji->i", H, PHt) + R
-        used = np.ones(nu.size, bool)
-        if gate:
-            used = np.abs(nu) <= self.settings.innovation_gate_sigma * np.sqrt(S_diag)
-            rejected = used.sum() < 0.5 * used.size
-            if gnss:
-                self.rejected_in_row = self.rejected_in_row + 1 if rejected else 0
-            if rejected and (used.size >= 3
-                             or self.rejected_in_row >= self.settings.max_rejected_in_row):
-                # most rows disagree with the prediction (or the few rows of a two-satellite
-                # epoch, several epochs in a row): the filter, not the measurements, has
-                # diverged (INS speed error in a manoeuvre) -> accept them all, inflate P
-                used[:] = True
-                factor = float(np.median(nu**2 / S_diag))
-                self.P[0:7, :] *= math.sqrt(factor)
-                self.P[:, 0:7] *= math.sqrt(factor)
-                PHt = self.P @ H.T
-                self.divergences += 1
-                self.rejected_in_row = 0
-            elif groups is not None:
-                for g in np.unique(groups):
-                    m = groups == g
-                    if m.sum() >= 3 and used[m].sum() < 0.5 * m.sum():
-                        used[m] = True
-                        factor = float(np.median(nu[m] ** 2 / S_diag[m]))
-                        self.P[0:9, :] *= math.sqrt(factor)
-                        self.P[:, 0:9] *= math.sqrt(factor)
-                        PHt = self.P @ H.T
-                        S_diag = np.einsum("ij,ji->i", H, PHt) + R
-                        self.divergences += 1
-            self.gated += int(np.count_nonzero(~used))
-        if not used.any():
-            return used
-        H, R, nu, PHt = H[used], R[used], nu[used], PHt[:, used]
-        S = H @ PHt + np.diag(R)
-        K = np.linalg.solve(S, PHt.T).T
-        self.x = self.x + K @ nu
-        ikh = np.eye(N_STATES) - K @ H
-        self.P = ikh @ self.P @ ikh.T + K @ np.diag(R) @ K.T
-        self._feedback()
+        z = np.atleast_1d(np.asarray(z, float))
+        h = np.atleast_1d(np.asarray(h, float))
+        H = np.ascontiguousarray(np.atleast_2d(np.asarray(H, float)))
+        R = np.atleast_1d(np.asarray(R, float))
+        g = (np.full(z.size, -1, np.int64) if groups is None
+             else np.asarray(groups, np.int64))
+        used = np.empty(z.size, np.bool_)
+        n_gated, n_div, self.rejected_in_row = _batch_update_nb(
+            self.x, self.P, z, h, H, R, g, gate, gnss, self.settings.innovation_gate_sigma,
+            self.rejected_in_row, self.settings.max_rejected_in_row, used)
+        self.gated += n_gated
+        self.divergences += n_div
+        if used.any():
+            self._feedback()
         return used
 
     @property
@@ -626,87 +905,31 @@ class TightEkf:
         sel = np.isin(epoch.prn, prns)
         if not sel.any():
             return info
-        lat, lon, h = self.position_lla()
-        user = geodetic_to_ecef(lat, lon, h)
-        cb = self.x[CLK_BIAS]
-        pr = epoch.pseudorange_m[sel]
-        tau = (pr - cb) / C_MPS
-        ang = OMEGA_E_RADPS * tau
-        ca, sa = np.cos(ang), np.sin(ang)
-        sp, sv = epoch.sat_pos_ecef_m[sel], epoch.sat_vel_ecef_mps[sel]
-        pos = np.column_stack([ca * sp[:, 0] + sa * sp[:, 1], -sa * sp[:, 0] + ca * sp[:, 1],
-                               sp[:, 2]])
-        vel = np.column_stack([ca * sv[:, 0] + sa * sv[:, 1], -sa * sv[:, 0] + ca * sv[:, 1],
-                               sv[:, 2]])
-        los = pos - user
-        rng = np.linalg.norm(los, axis=1)
-        e = los / rng[:, None]
-        e_ned = e @ rot_ecef_to_ned(lat, lon).T
-        el = np.arcsin(np.clip(-e_ned[:, 2], -1, 1))
-        az = np.arctan2(e_ned[:, 1], e_ned[:, 0])
-        vis = el >= math.radians(s.elevation_mask_deg)
-        if not vis.any():
+        n = int(np.count_nonzero(sel))
+        z, h, R = np.empty(2 * n), np.empty(2 * n), np.empty(2 * n)
+        H = np.empty((2 * n, N_STATES))
+        kinds = np.empty(2 * n, np.int64)
+        out = np.empty(3)
+        iono = s.iono_alpha is not None and s.iono_beta is not None
+        nr = _gnss_rows_nb(
+            self.x, self.P, self._origin_arr, epoch.pseudorange_m[sel],
+            np.ascontiguousarray(epoch.sat_pos_ecef_m[sel]),
+            np.ascontiguousarray(epoch.sat_vel_ecef_mps[sel]), epoch.doppler_hz[sel],
+            epoch.cn0_dbhz[sel], epoch.sat_clock_s[sel], epoch.sat_clock_drift_sps[sel],
+            float(epoch.tow_s), float(pitch_rad), float(heading_rad), bool(use_pseudorange),
+            iono, self._iono_alpha, self._iono_beta, np.asarray(self.u_in, float),
+            float(self.accel_now), bool(self.heading_ready), float(self.heading_sigma_rad),
+            self._gnss_prm, z, h, H, R, kinds, out)
+        info["n_selected"] = int(out[0])
+        if info["n_selected"] == 0:
             return info
-        info["n_selected"] = int(vis.sum())
-        cth, sth = math.cos(pitch_rad), math.sin(pitch_rad)
-        u = np.array([cth * math.cos(heading_rad), cth * math.sin(heading_rad), -sth])
-        alpha = e_ned @ u
-        cn0 = epoch.cn0_dbhz[sel]
-        v = self.x[V_AT]
-        rows_z, rows_h, rows_H, rows_R, kinds = [], [], [], [], []
-        if use_pseudorange:
-            iono = (klobuchar_delay_m(lat, lon, el, az % (2 * np.pi), epoch.tow_s, s.iono_alpha,
-                                      s.iono_beta) if s.iono_alpha is not None
-                    and s.iono_beta is not None else np.zeros(el.size))
-            tropo = tropo_delay_m(lat, h, np.maximum(el, 0.01))
-            z = pr + C_MPS * epoch.sat_clock_s[sel] - iono - tropo
-            sig = pseudorange_sigma_m(cn0, s.pseudorange_sigma_m, s.cn0_ref_dbhz)
-            for i in np.flatnonzero(vis):
-                H = np.zeros(N_STATES)
-                H[0:3] = -e_ned[i]
-                H[CLK_BIAS] = 1.0
-                rows_z.append(z[i])
-                rows_h.append(rng[i] + cb)
-                rows_H.append(H)
-                rows_R.append(sig[i] ** 2 + (s.imu_sync_sigma_s * v) ** 2)
-                kinds.append(0)
-        dop_ok = np.isfinite(epoch.doppler_hz[sel]) & vis
-        if dop_ok.any():
-            moving = abs(v) >= s.stationary_speed_mps
-            spread = float(np.ptp(alpha[dop_ok])) if dop_ok.sum() >= 2 else 0.0
-            info["alpha_spread"] = spread
-            ok_geom = (not moving) or geometry_ok(alpha[dop_ok], s.geometry_min_alpha_difference)
-            info["geometry_ok"] = bool(ok_geom)
-            if ok_geom or not s.geometry_criterion:
-                z = (LAMBDA_L1_M * epoch.doppler_hz[sel] + np.sum(e * vel, axis=1)
-                     - C_MPS * epoch.sat_clock_drift_sps[sel])
-                sig_hz = pseudorange_sigma_m(cn0, s.doppler_sigma_hz, s.cn0_ref_dbhz)
-                dalpha = np.cos(el) * cth * np.abs(np.sin(az - heading_rad))
-                # with fewer than 3 Dopplers (v, h, cd) are not separable from the set: the
-                # heading error is then a consider parameter (its σ as model noise), not updated
-                head_upd = self.heading_ready and int(dop_ok.sum()) >= 3
-                sig_head = (math.hypot(self.heading_sigma_rad, math.sqrt(self.P[HEAD, HEAD]))
-                            if self.heading_ready and not head_upd else self.heading_sigma_rad)
-                model = v * dalpha * sig_head
-                for i in np.flatnonzero(dop_ok):
-                    H = np.zeros(N_STATES)
-                    H[V_AT] = alpha[i]
-                    H[CLK_DRIFT] = -1.0
-                    H[TILT_N] = e_ned[i, 2] * v * self.u_in[1]  # ∂/∂ε = −e_D v
-                    H[TILT_E] = -e_ned[i, 2] * v * self.u_in[0]
-                    if head_upd:  # ∂(α v)/∂h = v·(e_N u_E − e_E u_N)
-                        H[HEAD] = v * (e_ned[i, 0] * u[1] - e_ned[i, 1] * u[0])
-                    rows_z.append(z[i])
-                    rows_h.append(alpha[i] * v - self.x[CLK_DRIFT])
-                    rows_H.append(H)
-                    rows_R.append((LAMBDA_L1_M * sig_hz[i]) ** 2 + model[i] ** 2
-                                  + (s.imu_sync_sigma_s * self.accel_now * alpha[i]) ** 2)
-                    kinds.append(1)
-        if rows_z:
+        if np.isfinite(out[2]):
+            info["alpha_spread"] = float(out[2])
+            info["geometry_ok"] = bool(out[1])
+        if nr:
             gated0 = self.gated
-            kinds = np.array(kinds)
-            used = self._update(np.array(rows_z), np.array(rows_h), np.array(rows_H),
-                                np.array(rows_R), gnss=True, groups=kinds)
+            kinds = kinds[:nr]
+            used = self._update(z[:nr], h[:nr], H[:nr], R[:nr], gnss=True, groups=kinds)
             info["n_pr"] = int(np.count_nonzero(used & (kinds == 0)))
             info["n_dop"] = int(np.count_nonzero(used & (kinds == 1)))
             info["n_gated"] = self.gated - gated0
@@ -781,66 +1004,50 @@ def run_tight_ekf(t_s, inputs: AlongTrackInputs, epochs: list[GnssEpoch], select
     e_sel, e_pr, e_dop, e_ok, e_spread, e_gate = (np.zeros(kk, int), np.zeros(kk, int),
                                                   np.zeros(kk, int), np.zeros(kk, bool),
                                                   np.full(kk, np.nan), np.zeros(kk, int))
-    k = int(np.searchsorted(t, t_start_s, side="right"))
-    tt = t_start_s
-    ie = int(np.searchsorted(ep_t[order], t_start_s, side="right"))
-    ib = int(np.searchsorted(baro_t, t_start_s, side="right"))
+    ep_sorted = np.ascontiguousarray(ep_t[order])
+    baro_t = np.ascontiguousarray(baro_t)
     baro_used = 0
     dp = np.zeros(3)
     um = np.zeros((2, 3))
-    psi_prev, t_prev = None, t_start_s
-    for j in range(n_out):
-        t_next = t_start_s + (j + 1) * step if j + 1 < n_out else t_end
-        while True:
-            # next event within this step: a GNSS epoch (at its true time) or a baro sample
-            t_gnss = (ep_t[order[ie]] - ekf.x[CLK_BIAS] / C_MPS) if ie < kk else math.inf
-            t_baro = baro_t[ib] if ib < baro_t.size else math.inf
-            t_ev = min(t_gnss, t_baro, t_next)
-            dp[:] = 0.0
-            v_ins, k_new = _segment(t, a, u, k, tt, t_ev, ekf.v_ins, ekf.accel_feedback_mps2,
-                                    ekf.x[SF], ekf.x[TILT_N], ekf.x[TILT_E], ekf.x[HEAD], dp,
-                                    um)
-            ekf.u_in = u[min(k, t.size - 1)]
-            ekf.accel_now = a[min(k, t.size - 1)] - ekf.accel_correction_mps2
-            ekf.v_ins = v_ins
-            ekf.x[0:3] += dp
-            ekf.predict_covariance(t_ev - tt, um[0], um[1])
-            k, tt = k_new, t_ev
-            if t_ev == t_next:
-                break
-            kidx = min(max(k, 0), t.size - 1)
-            if t_ev == t_gnss:
-                ei = order[ie]
-                ie += 1
-                ekf.u_in = u[kidx]
-                pitch = math.asin(max(-1.0, min(1.0, ekf.tilt_along(u[kidx]) - u[kidx, 2])))
-                heading = math.atan2(u[kidx, 1], u[kidx, 0])
-                if not ekf.heading_ready and np.isfinite(course[ei]):
-                    ekf.init_heading(heading, float(course[ei]))
-                heading -= ekf.x[HEAD]
-                info = ekf.update_gnss(epochs[ei], selected_prns[ei], pitch, heading, use_pr)
-                e_sel[ei], e_pr[ei], e_dop[ei] = info["n_selected"], info["n_pr"], info["n_dop"]
-                e_ok[ei], e_spread[ei] = info["geometry_ok"], info["alpha_spread"]
-                e_gate[ei] = info["n_gated"]
-            else:
-                if np.isfinite(baro_h[ib]):
-                    baro_used += int(ekf.update_baro(baro_h[ib]))
-                ib += 1
-        kr = min(max(k - 1, 0), t.size - 1)
-        psi_now = math.atan2(u[kr, 1], u[kr, 0])
-        if rest[kr]:
-            ekf.update_zupt()
-            if psi_prev is not None:
-                dpsi = (psi_now - psi_prev + math.pi) % (2.0 * math.pi) - math.pi
-                ekf.update_zaru(dpsi / (tt - t_prev), tt - t_prev)
-        psi_prev, t_prev = psi_now, tt
-        ekf.update_ins_speed()
-        out_t[j] = tt
-        out_x[j] = ekf.x
-        out_sig[j] = np.sqrt(np.maximum(np.diag(ekf.P), 0.0))
-        out_vins[j] = ekf.v_ins
-        out_acc[j] = ekf.accel_correction_mps2
-        out_tilt[j] = ekf.tilt_along(ekf.u_in)
+    u_in = np.zeros(3)
+    sig_r = np.array([s.ins_speed_sigma_mps**2, s.zupt_sigma_mps**2,
+                      math.radians(s.gyro_noise_dps_rthz) ** 2])
+    # packed filter scalars and loop indices of the compiled steps (_advance_nb)
+    st = np.array([ekf.v_ins, ekf.accel_feedback_mps2, ekf.speed_correction_mps, ekf.accel_now,
+                   t_start_s, t_start_s, 0.0, 0.0, float(ekf.heading_ready)])
+    ist = np.array([0, int(np.searchsorted(t, t_start_s, side="right")),
+                    int(np.searchsorted(ep_sorted, t_start_s, side="right")),
+                    int(np.searchsorted(baro_t, t_start_s, side="right"))], np.int64)
+    while True:
+        ev = _advance_nb(t, a, u, rest, float(t_start_s), float(t_end), step, n_out, ep_sorted,
+                         baro_t, ekf.x, ekf.P, ekf._prm, sig_r, st, ist, u_in, dp, um, out_t,
+                         out_x, out_sig, out_vins, out_acc, out_tilt)
+        ekf.v_ins, ekf.accel_feedback_mps2, ekf.speed_correction_mps, ekf.accel_now = (
+            float(st[0]), float(st[1]), float(st[2]), float(st[3]))
+        ekf.u_in = u_in.copy()
+        if ev == 0:
+            break
+        kidx = min(max(int(ist[1]), 0), t.size - 1)
+        if ev == 1:
+            ei = order[ist[2]]
+            ist[2] += 1
+            ekf.u_in = u[kidx]
+            pitch = math.asin(max(-1.0, min(1.0, ekf.tilt_along(u[kidx]) - u[kidx, 2])))
+            heading = math.atan2(u[kidx, 1], u[kidx, 0])
+            if not ekf.heading_ready and np.isfinite(course[ei]):
+                ekf.init_heading(heading, float(course[ei]))
+            heading -= ekf.x[HEAD]
+            info = ekf.update_gnss(epochs[ei], selected_prns[ei], pitch, heading, use_pr)
+            e_sel[ei], e_pr[ei], e_dop[ei] = info["n_selected"], info["n_pr"], info["n_dop"]
+            e_ok[ei], e_spread[ei] = info["geometry_ok"], info["alpha_spread"]
+            e_gate[ei] = info["n_gated"]
+        else:
+            if np.isfinite(baro_h[ist[3]]):
+                baro_used += int(ekf.update_baro(baro_h[ist[3]]))
+            ist[3] += 1
+        st[0:4] = ekf.v_ins, ekf.accel_feedback_mps2, ekf.speed_correction_mps, ekf.accel_now
+        st[8] = float(ekf.heading_ready)
+        u_in[:] = ekf.u_in
     lat, lon, h = ned_to_geodetic(out_x[:, 0:3], *ekf.origin)
     return TightResult(out_t, lat, lon, h, out_x[:, 0:3], out_x[:, V_AT], out_vins, out_x,
                        out_sig, ep_t, e_sel, e_pr, e_dop, e_ok, e_spread, e_gate, baro_used,

@@ -45,7 +45,12 @@ from estimators.attitude import filter as af
 from estimators.attitude.strapdown import detect_rest
 from estimators.earth import geodetic_to_ned, ned_to_geodetic, normal_gravity_mps2
 from estimators.frames import flu_to_frd, quat_to_rotmat
-from estimators.gnss.pvt import PvtConfig, observations_from_ephemerides, solve_pvt
+from estimators.gnss.pvt import (
+    PvtConfig,
+    observations_for_epochs,
+    observations_from_ephemerides,
+    solve_pvt,
+)
 from estimators.gnss.time import gps_to_utc_ns
 from estimators.ins import loose_ekf as le
 from estimators.ins import strapdown_ned as sd
@@ -115,20 +120,23 @@ class SppFixes:
 
 def spp_fixes(raw: dict, ephemerides, iono_alpha=None, iono_beta=None) -> SppFixes:
     """SPP (position, Doppler velocity, clock) of every epoch with all satellites; NaN where
-    fewer than 4 satellites."""
+    fewer than 4 satellites. Satellite states of all epochs in one
+    :func:`estimators.gnss.pvt.observations_for_epochs` call; :func:`solve_pvt` per epoch,
+    warm-started from the previous fix."""
     n = len(raw["prn"])
     out = {k: np.full(n, np.nan) for k in ("lat", "lon", "h", "cb", "cd", "sig")}
     vel = np.full((n, 3), np.nan)
     used = np.zeros(n, int)
     cfg = PvtConfig(elevation_mask_deg=5.0)
     last = None
-    for k in range(n):
-        if len(raw["prn"][k]) < 4:
-            continue
-        obs = observations_from_ephemerides(ephemerides, int(raw["week"][k]),
-                                            float(raw["tow_s"][k]), raw["prn"][k],
-                                            raw["pseudorange_m"][k], raw["doppler_hz"][k],
-                                            raw["cn0_dbhz"][k], iono_alpha, iono_beta)
+    # satellite states of all epochs with ≥ 4 satellites in one vectorised call; the WLS stays
+    # per epoch (warm start from the previous fix)
+    ks = [k for k in range(n) if len(raw["prn"][k]) >= 4]
+    all_obs = observations_for_epochs(ephemerides, [dict(
+        rx_week=int(raw["week"][k]), rx_tow_s=float(raw["tow_s"][k]), prn=raw["prn"][k],
+        pseudorange_m=raw["pseudorange_m"][k], doppler_hz=raw["doppler_hz"][k],
+        cn0_dbhz=raw["cn0_dbhz"][k], iono_alpha=iono_alpha, iono_beta=iono_beta) for k in ks])
+    for k, obs in zip(ks, all_obs, strict=True):
         if len(obs.prn) < 4:
             continue
         sol = solve_pvt(obs, cfg, None if last is None else last.pos_ecef_m,
