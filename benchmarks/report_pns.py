@@ -368,7 +368,7 @@ def trunk_walk_sets(seed: int, walker: str) -> tuple[str, ...]:
             f"placement.handheld_initial_pose={pose}")
 
 
-def _prior_from_walks(w: Path, walks, label: str):
+def _prior_from_walks(w: Path, walks, label: str, source: str):
     """Whole-walk method-1 fits of ``walks`` = [(walker, seed, sets), ...] → (prior, training)."""
     training, coefs, resid = [], [], []
     for walker, seed, sets in walks:
@@ -389,36 +389,21 @@ def _prior_from_walks(w: Path, walks, label: str):
     window_s = pns_stage.PnsStageSettings().window_s
     prior = sm.SpeedModelPrior.from_models(
         coefs, rms, epochs_per_window=window_s * 1.0,
-        source=f"whole-walk GPS calibrations, pocket-walk storyline, {label} placement, walkers "
-               f"{'/'.join(PRIOR_WALKERS)}, seeds {', '.join(map(str, PRIOR_SEEDS))}")
+        source=source)
     return prior, training
 
 
 def write_prior(w: Path, out: Path) -> None:
+    walkers, seeds = "/".join(PRIOR_WALKERS), ", ".join(map(str, PRIOR_SEEDS))
     trunk, trunk_training = _prior_from_walks(
         w, [(walker, seed, trunk_walk_sets(seed, walker)) for walker in PRIOR_WALKERS
-            for seed in PRIOR_SEEDS], "trunk (hand / ear)")
-    training, coefs, resid = [], [], []
-    for walker in PRIOR_WALKERS:
-        for seed in PRIOR_SEEDS:
-            mcap = simulate(w, "pocket-walk", seed, sets=(f"walk.walker={walker}",))
-            x, v = whole_walk_samples(mcap)
-            model = sm.fit_linear_speed_model(x[:, 0], x[:, 1], x[:, 2], v)
-            r = v - x @ model.coefficients
-            coefs.append(model.coefficients)
-            resid.append(r)
-            training.append({"scenario": "pocket-walk", "walker": walker, "seed": seed,
-                             "epochs": int(v.size), "coefficients": model.coefficients.tolist(),
-                             "residual_rms_mps": float(np.sqrt(np.mean(r * r)))})
-            print(f"- walker {walker} seed {seed}: {v.size} epochs, (A, B, C) = "
-                  f"{np.round(model.coefficients, 4)}, residual "
-                  f"{training[-1]['residual_rms_mps']:.3f} m/s")
-    rms = float(np.sqrt(np.mean(np.concatenate(resid) ** 2)))
-    window_s = pns_stage.PnsStageSettings().window_s
-    prior = sm.SpeedModelPrior.from_models(
-        coefs, rms, epochs_per_window=window_s * 1.0,
-        source=f"whole-walk GPS calibrations, pocket-walk, walkers {'/'.join(PRIOR_WALKERS)}, "
-               f"seeds {', '.join(map(str, PRIOR_SEEDS))}")
+            for seed in PRIOR_SEEDS], "trunk (hand / ear)",
+        f"whole-walk GPS calibrations, pocket-walk storyline, trunk (hand / ear) placement, "
+        f"walkers {walkers}, seeds {seeds}")
+    prior, training = _prior_from_walks(
+        w, [(walker, seed, (f"walk.walker={walker}",)) for walker in PRIOR_WALKERS
+            for seed in PRIOR_SEEDS], "leg (pocket)",
+        f"whole-walk GPS calibrations, pocket-walk, walkers {walkers}, seeds {seeds}")
     doc = {"format": pns_stage.PRIOR_FORMAT, "version": 2,
            "description": "Gaussian prior on the PNS speed model v = A·MEAN + B·FREQ + C·STD "
                           "(m/s from m/s², Hz, m/s²; thesis §3.5.2.3 stored coefficients): mean "

@@ -70,12 +70,8 @@ def test_vehicle_calibrates_on_a_street_corner(tmp_path):
     est = estimate(block, AttitudeSettings())
     assert est.mode == "vehicle" and "hard iron only (turn < 340°)" in est.calibration.note
     assert sink.metrics["/metrics/heading/filter_rmse_deg"] < 8.0
-    _, off = _rmse_without_vehicle_turn(path)
-    assert off > 20.0
-
-
-def _rmse_without_vehicle_turn(path):
+    # the same drive when the vehicle must turn 340° too (the old rule): the error comes back
     block = load(open_recording(path))
     sink = CaptureSink()
     Pipeline(STAGES[:6], {"attitude": {"vehicle_calibration_turn_deg": 340.0}}).run([block], sink)
-    return sink, sink.metrics["/metrics/heading/filter_rmse_deg"]
+    assert sink.metrics["/metrics/heading/filter_rmse_deg"] > 20.0

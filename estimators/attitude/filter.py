@@ -39,8 +39,8 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+from estimators import _numba_cache
 from estimators import frames as _frames_module
-from estimators.attitude import _numba_cache
 from estimators.attitude import hkf as _hkf_module
 from estimators.attitude import ikf as _ikf_module
 from estimators.attitude import magcal as _magcal_module

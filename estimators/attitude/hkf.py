@@ -26,7 +26,7 @@ import math
 import numba
 import numpy as np
 
-from estimators.attitude import _numba_cache
+from estimators import _numba_cache
 from estimators.attitude import ikf as _ikf_module
 from estimators.attitude.ikf import _scalar_update
 

@@ -21,7 +21,7 @@ import math
 import numba
 import numpy as np
 
-from estimators.attitude import _numba_cache
+from estimators import _numba_cache
 from estimators.gnss import atmosphere, geodesy
 from estimators.gnss import time as gnss_time
 from estimators.gnss.atmosphere import _NMF_HT, _NMF_LAT_DEG, _NMF_ROWS, _NMF_SLOPES
@@ -123,6 +123,20 @@ def klobuchar_m(lat, lon, el, az, tow, alpha, beta, freq):
 
 
 @numba.njit(cache=True)
+def _fill_geo(x, geo):
+    """``geo`` (12,) = lat, lon (rad), h (m) of the ECEF position ``x`` and the ECEF→ENU
+    rotation (rows e, n, u); returns (lat, lon, h)."""
+    lat, lon, hgt = geodetic(x[0], x[1], x[2])
+    sl, cl = math.sin(lat), math.cos(lat)
+    so, co = math.sin(lon), math.cos(lon)
+    geo[0], geo[1], geo[2] = lat, lon, hgt
+    geo[3], geo[4], geo[5] = -so, co, 0.0
+    geo[6], geo[7], geo[8] = -sl * co, -sl * so, cl
+    geo[9], geo[10], geo[11] = cl * co, cl * so, sl
+    return lat, lon, hgt
+
+
+@numba.njit(cache=True)
 def _linearise(sat, pr, csat, sys_k, x, clocks, tropo, rh, iono, alpha, beta, tow, freq,
                u, el, az, resid, cs, geo):
     """Fills u (n,3), el, az (NaN when not near the Earth), resid (n), cs (n,2) = cos/sin of the
@@ -133,13 +147,7 @@ def _linearise(sat, pr, csat, sys_k, x, clocks, tropo, rh, iono, alpha, beta, to
     coef = np.empty(6)
     t_ok, zhd, zwd = False, 0.0, 0.0
     if ok:
-        lat, lon, hgt = geodetic(x[0], x[1], x[2])
-        sl, cl = math.sin(lat), math.cos(lat)
-        so, co = math.sin(lon), math.cos(lon)
-        geo[0], geo[1], geo[2] = lat, lon, hgt
-        geo[3], geo[4], geo[5] = -so, co, 0.0
-        geo[6], geo[7], geo[8] = -sl * co, -sl * so, cl
-        geo[9], geo[10], geo[11] = cl * co, cl * so, sl
+        lat, _, hgt = _fill_geo(x, geo)
         if tropo:
             t_ok, zhd, zwd = tropo_site(lat, hgt, rh, coef)
     for i in range(n):
@@ -318,13 +326,7 @@ def solve_epoch(sat, pr, csat, sig, sys_k, n_sys, x0, clocks0, tropo, rh, iono, 
     ok = _linearise(sat, pr, csat, sys_k, x, clocks, tropo, rh, iono, alpha, beta, tow, freq,
                     u, el, az, resid, cs, geo)
     if not ok:  # converged only with the position near the Earth: geodetic terms for the DOPs
-        lat, lon, hgt = geodetic(x[0], x[1], x[2])
-        sl, cl = math.sin(lat), math.cos(lat)
-        so, co = math.sin(lon), math.cos(lon)
-        geo[0], geo[1], geo[2] = lat, lon, hgt
-        geo[3], geo[4], geo[5] = -so, co, 0.0
-        geo[6], geo[7], geo[8] = -sl * co, -sl * so, cl
-        geo[9], geo[10], geo[11] = cl * co, cl * so, sl
+        _fill_geo(x, geo)
     fixed = mode == 2
     rows, cols = _design(u, sys_k, n_sys, x, geo, resid, w, mode == 1, fixed, w_baro, baro_h,
                          h_use, y, wy)

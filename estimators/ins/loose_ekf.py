@@ -45,7 +45,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from estimators.attitude import _numba_cache
+from estimators import _numba_cache
 from estimators.frames import quat_to_rotmat
 
 from . import strapdown_ned as sd

@@ -109,7 +109,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from estimators.attitude import _numba_cache
+from estimators import _numba_cache
 from estimators.earth import geodetic_to_ned, ned_to_geodetic
 from estimators.gnss import _pvt_kernel
 from estimators.gnss._pvt_kernel import klobuchar_m, tropo_site, tropo_slant
