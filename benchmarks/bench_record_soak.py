@@ -6,6 +6,9 @@ field at 100 Hz, temperature and pressure at 50 Hz, status), a GPS sending NMEA 
 process for ``--minutes`` (default 10). Reported: messages lost (the simulators' ``sent`` logs
 against the recording: must be 0), the recorder's RSS over time (sampled from /proc every
 ``--sample-s`` seconds), its CPU use (user+system time / wall time), and dropped bytes.
+``--estimators`` (implies ``--live``): ``record --estimators``, the replay's estimators over
+the finished recording into the live ``.rrd`` at the stop; reported: how long the stop took
+(recording finalised, estimators run, ``.rrd`` closed) and the recorder's peak RSS (VmHWM).
 
     /tmp/venv/bin/python benchmarks/bench_record_soak.py --minutes 2 [--json OUT]
 """
@@ -27,6 +30,12 @@ from recorders.mcap_io import Recording
 from recorders.simdevices import SimBaro, SimGps, SimMti
 
 
+def _peak_rss(pid: int) -> float:
+    """Peak RSS (VmHWM, MiB) of a running process so far."""
+    with open(f"/proc/{pid}/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("VmHWM:")) / 1024.0
+
+
 def _proc_stats(pid: int) -> tuple[float, float]:
     """(RSS MiB, user+system CPU seconds) of a process."""
     with open(f"/proc/{pid}/status") as f:
@@ -45,8 +54,12 @@ def main(argv=None) -> int:
     ap.add_argument("--live", action="store_true",
                     help="with the live view on (record --save live.rrd): also the latency from "
                          "the serial read to the Rerun log")
+    ap.add_argument("--estimators", action="store_true",
+                    help="record --estimators (implies --live): the estimators run over the "
+                         "recording at the stop; the stop time and peak RSS are reported")
     add_json_arg(ap)
     args = ap.parse_args(argv)
+    args.live = args.live or args.estimators
     duration = args.minutes * 60.0
     with tempfile.TemporaryDirectory() as d:
         mti = SimMti(os.path.join(d, "mti"), rate_hz=args.rate, clock_ppm=30.0).start()
@@ -58,6 +71,8 @@ def main(argv=None) -> int:
                "-o", out, "--duration", str(duration + 3)]
         if args.live:
             cmd += ["--save", os.path.join(d, "live.rrd")]
+        if args.estimators:
+            cmd += ["--estimators"]
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         for s in (mti, gps, baro):
             if not s.wait_connected(60):
@@ -75,7 +90,15 @@ def main(argv=None) -> int:
                   f"mti sent {len(mti.sent)}", flush=True)
         for s in (mti, gps, baro):
             s.stop()
+        t_stop, peak = time.monotonic(), _peak_rss(proc.pid)
+        while proc.poll() is None and time.monotonic() - t_stop < 1800:
+            try:
+                peak = max(peak, _peak_rss(proc.pid))
+            except (OSError, StopIteration):
+                break  # exited between the poll and the read
+            time.sleep(0.2)
         stdout, stderr = proc.communicate(timeout=120)
+        stop_s = time.monotonic() - t_stop
         rec = Recording(out)
         imu = rec.read_columns("/imu")
         fixes = rec.read_columns("/gps/fix")
@@ -101,10 +124,17 @@ def main(argv=None) -> int:
         print(f"recorder CPU: {cpu[-1] / t[-1] * 100:.1f} % of one core on average "
               f"({cpu[-1]:.1f} s over {t[-1]:.0f} s)")
         print(f"file {os.path.getsize(out) / 1e6:.1f} MB, finalised {rec.finished}")
+        print(f"stop to exit {stop_s:.1f} s"
+              + (" (recording finalised, estimators run, .rrd closed)" if args.estimators
+                 else "") + f"; recorder peak RSS {peak:.0f} MiB")
+        if proc.returncode != 0:
+            print(f"record exited {proc.returncode}: {stderr.strip()[-500:]}")
         figures = [
             figure("record_soak_lost_messages", "messages", lost_imu + lost_fix + lost_baro),
             figure("record_soak_rss_growth_second_half_MiB", "MiB", rss[-1] - rss[half]),
             figure("record_soak_cpu_pct_of_core", "%", cpu[-1] / t[-1] * 100),
+            figure("record_soak_stop_s", "s", stop_s),
+            figure("record_soak_peak_rss_MiB", "MiB", peak),
         ]
         m = re.search(r"latency \(serial read to logged\): p50 (\d+) ms, p99 (\d+) ms", stdout)
         if m:
@@ -112,8 +142,10 @@ def main(argv=None) -> int:
                         figure("record_soak_live_latency_p99_ms", "ms", float(m[2]))]
         write_json(args.json, __file__, figures,
                    [f"{duration:.0f} s (DESIGN.md budget is over 30 minutes), MTi {args.rate} Hz, "
-                    f"live view {'on' if args.live else 'off'}; values identical: {values_ok}"])
-        return 0 if lost_imu == lost_fix == lost_baro == 0 and values_ok else 1
+                    f"live view {'on' if args.live else 'off'}, estimators at the stop "
+                    f"{'on' if args.estimators else 'off'}; values identical: {values_ok}"])
+        ok = lost_imu == lost_fix == lost_baro == 0 and values_ok and proc.returncode == 0
+        return 0 if ok else 1
 
 
 if __name__ == "__main__":

@@ -29,7 +29,7 @@ from collections import deque
 import numpy as np
 
 from navscope import blueprints, config, stages
-from navscope.pipeline import Block, Pipeline
+from navscope.pipeline import Block, Pipeline, default_workers
 from navscope.sink import LocalWebViewer, RerunSink, ViewerError
 from navscope.source import load, open_recording
 from navscope.stages.basic import GpsStage, SensorsStage
@@ -229,7 +229,7 @@ class LiveView:
             pipeline = Pipeline(stages.ALL, self.overrides)
             pipeline.stages = [_Quiet(s) if s.name in LIVE_NAMES else s
                                for s in pipeline.stages]
-            pipeline.run([block], self.sink)
+            pipeline.run([block], self.sink, default_workers())
             self.estimator_stages = [n for n in pipeline.ran if n not in LIVE_NAMES]
 
     def lines(self) -> list[str]:

@@ -12,7 +12,7 @@ from pathlib import Path
 from navscope import blueprints, config, datasets, stages
 from navscope.checks import check_file
 from navscope.errors import UserError
-from navscope.pipeline import Pipeline
+from navscope.pipeline import Pipeline, default_workers
 from navscope.sink import LocalWebViewer, RerunSink, ViewerError
 from navscope.source import Drop, load, open_recording
 
@@ -46,7 +46,7 @@ def replay(input_path, sink: RerunSink, drops=(), overrides=None) -> dict:
         detail = f" ({len(rec.damage)} damaged regions)" if rec.damage else ""
         raise UserError(f"nothing readable in {input_path}{detail}", exit_code=1)
     pipeline = Pipeline(stages.ALL, overrides or {})
-    pipeline.run([block], sink)
+    pipeline.run([block], sink, default_workers())
     return {"topics": block.topics(), "stages": pipeline.ran, "damage": rec.damage,
             "skipped": block.skipped, "entities": sorted(sink.entities)}
 

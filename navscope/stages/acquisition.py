@@ -109,6 +109,7 @@ class AcquisitionStage:
     """GPS L1 C/A acquisition of ``/gnss/if`` (search matrices, detections, C/N0)."""
 
     name = "acquisition"
+    after = ("aiding", "spp", "vehicle")  # stages whose products it reads
     Settings = AcquisitionSettings
 
     def __init__(self, settings: AcquisitionSettings):

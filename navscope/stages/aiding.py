@@ -410,6 +410,7 @@ class AidingStage:
     """User-Doppler prediction (sensors, two satellites), errors and bins: ``/aiding/...``."""
 
     name = "aiding"
+    after = ("attitude", "pns", "spp")  # stages whose products it reads
     Settings = AidingSettings
 
     def __init__(self, settings: AidingSettings):
@@ -652,13 +653,13 @@ class AidingStage:
             u = ud.los_ned(el_true[k], az_true[k])
             f_ref = ud.HZ_PER_MPS * (u @ vmean[k])
             g = tg.get(e["t_ns"])
+            row = {} if g is None else {int(q): j for j, q in reversed(list(enumerate(g.prn)))}
             for n, p in enumerate(e["prn"]):
                 ref[int(p)][k] = f_ref[n]
-                if g is not None:
-                    m = np.flatnonzero(np.asarray(g.prn, int) == p)
-                    if m.size:
-                        inst[int(p)][k] = g.doppler_user_hz[m[0]]
-                        lo_true[k] = g.doppler_rx_clock_hz[m[0]]
+                j = row.get(int(p))
+                if j is not None:
+                    inst[int(p)][k] = g.doppler_user_hz[j]
+                    lo_true[k] = g.doppler_rx_clock_hz[j]
         all_err, all_inst, all_two = [], [], []
         for p in prns:
             err = pred[p] - ref[p]

@@ -548,6 +548,12 @@ class AttitudeStage:
     """Drift-free attitude filter: ``/heading/<source>``, ``/attitude/*``, ``/world/device``."""
 
     name = "attitude"
+    after = ("spp",)  # stages whose products it reads
+
+    @staticmethod
+    def after_for(block: Block) -> tuple[str, ...]:
+        """The SPP position is only read for the WMM site when the receiver has no fix."""
+        return () if first_fix(block) is not None else ("spp",)
     Settings = AttitudeSettings
 
     def __init__(self, settings: AttitudeSettings):
@@ -623,7 +629,7 @@ class AttitudeStage:
             "t_ns": t_ns,
             "heading_deg": est.heading_deg["filter"],
             "heading_sigma_deg": res.heading_sigma_deg,
-            "quat_wxyz_frd2ned": res.quat_wxyz,
+            "quat_wxyz_frd2ned": np.ascontiguousarray(res.quat_wxyz),  # not a view of res
             "mag_trusted": res.mag_trusted,
             "interference": interf,
             "easr_active": res.easr_active,

@@ -199,6 +199,7 @@ class AttitudeMetricsStage:
     """Heading metrics against truth under ``/metrics/heading/`` (one static value each)."""
 
     name = "attitude_metrics"
+    after = ("attitude",)  # stages whose products it reads
     Settings = AttitudeMetricsSettings
 
     def __init__(self, settings: AttitudeMetricsSettings):

@@ -225,6 +225,7 @@ class HybridStage:
     """Pedestrian GPS/PNS loose hybrid (closed-loop EKF, 8 + 4 error states): ``/world/hybrid``."""
 
     name = "hybrid"
+    after = ("attitude", "pns", "spp")  # stages whose products it reads
     Settings = HybridStageSettings
 
     def __init__(self, settings: HybridStageSettings):

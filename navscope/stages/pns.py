@@ -88,6 +88,9 @@ from navscope.stages.basic import COLORS, origin_of
 @dataclass
 class PnsStageSettings:
     enabled: bool = field(default=True, metadata={"doc": "run the pedestrian navigation system"})
+    force: bool = field(default=False, metadata={
+        "doc": "also run on a vehicle recording (the attitude stage's mode); by default the "
+               "PNS, and with it the pedestrian hybrid, is skipped there with an event"})
     window_s: float = field(default=2.0, metadata={
         "doc": "feature window (MEAN, STD, FREQ) of the speed model (s)"})
     centred: bool = field(default=True, metadata={
@@ -359,6 +362,7 @@ class PnsStage:
     """Pedestrian navigation (speed model + walking direction dead reckoning): ``/world/pns``."""
 
     name = "pns"
+    after = ("attitude", "spp")  # stages whose products it reads
     Settings = PnsStageSettings
 
     def __init__(self, settings: PnsStageSettings):
@@ -378,7 +382,16 @@ class PnsStage:
 
     def wants(self, block: Block) -> bool:
         imu = block.columns.get("/imu")
-        return imu is not None and len(imu["stamp_ns"]) > 10
+        if imu is None or len(imu["stamp_ns"]) <= 10:
+            return False
+        att = block.products.get("attitude")
+        if not self.settings.force and att is not None and att.get("mode") == "vehicle":
+            events = block.products.get("events")
+            if events is not None:
+                events.add(int(imu["stamp_ns"][0]), "pns: not run (the attitude stage found a "
+                           "vehicle recording; pns.force = true runs it)", "INFO")
+            return False
+        return True
 
     # -- calibration ---------------------------------------------------------------------------
     def _stored(self, name: str | None = None):

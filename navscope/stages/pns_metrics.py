@@ -56,6 +56,7 @@ class PnsMetricsStage:
     """PNS accuracy against truth: ``/metrics/pns/...`` and ``/errors/pns_2d_m``."""
 
     name = "pns_metrics"
+    after = ("pns",)  # stages whose products it reads
     Settings = PnsMetricsSettings
 
     def __init__(self, settings: PnsMetricsSettings):

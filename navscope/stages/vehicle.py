@@ -389,6 +389,7 @@ class VehicleStage:
     """Land vehicle: tight EKF from two satellites (thesis §6.2), loose EKF, along-track INS."""
 
     name = "vehicle"
+    after = ("attitude", "spp")  # stages whose products it reads
     Settings = VehicleSettings
 
     def __init__(self, settings: VehicleSettings):
