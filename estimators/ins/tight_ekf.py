@@ -902,7 +902,8 @@ class TightEkf:
         s = self.settings
         info = {"n_selected": 0, "n_pr": 0, "n_dop": 0, "geometry_ok": False,
                 "alpha_spread": float("nan"), "n_gated": 0}
-        sel = np.isin(epoch.prn, prns)
+        wanted = prns if isinstance(prns, set | frozenset) else set(np.asarray(prns).tolist())
+        sel = np.fromiter((int(p) in wanted for p in epoch.prn), bool, len(epoch.prn))
         if not sel.any():
             return info
         n = int(np.count_nonzero(sel))
