@@ -245,3 +245,32 @@ def test_mode_setting_is_validated(tmp_path):
     mcap = tmp_path / "short.mcap"
     write_sim_recording(mcap, "belt", duration_s=20.0, seed=1)
     assert main(["replay", str(mcap), "--headless", "--set", "attitude.mode=boat"]) != 0
+
+
+def test_vertical_axis_frame_is_a_proper_rotation_onto_z():
+    from navscope.stages.attitude import vertical_axis_frame
+
+    for k in range(3):
+        for sign in (1.0, -1.0):
+            f = np.zeros((50, 3))
+            f[:, k] = -9.8 * sign
+            f[:, (k + 1) % 3] = 0.5  # a little tilt
+            P = vertical_axis_frame(f)
+            assert np.allclose(P @ P.T, np.eye(3)) and np.isclose(np.linalg.det(P), 1.0)
+            assert np.argmax(np.abs(P @ f[0])) == 2  # the vertical axis is z in that frame
+
+
+@pytest.mark.parametrize(("axis", "seed"), [("x", 7), ("y", 3)])
+def test_single_gyro_on_a_belt_with_a_horizontal_z_axis(tmp_path, axis, seed):
+    """A belt device holding its x or y axis vertical: the single-gyro filter keeps the
+    near-vertical gyro (before: the z gyro, then horizontal, gave 30-70° RMS; these two give
+    9.5° and 3.4°)."""
+    from navscope import stages
+    from tests.stage_sink import run_stages
+
+    path = tmp_path / "belt.mcap"
+    assert main(["simulate", "pocket-walk", "-o", str(path), "--seed", str(seed), "--set",
+                 "placement.kind=belt", "--set", f"placement.belt_vertical_axis={axis}"]) == 0
+    wanted = ("sensors", "gps", "truth", "spp", "attitude", "attitude_metrics")
+    sink = run_stages(path, [s for s in stages.ALL if s.name in wanted])
+    assert sink.metrics["/metrics/heading/single_gyro_rmse_deg"] < 15.0

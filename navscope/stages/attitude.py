@@ -35,6 +35,7 @@ above it); internals and the 3-D frame at ``internals_rate_hz`` (flags: any-set 
 from __future__ import annotations
 
 import math
+import dataclasses
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -402,6 +403,40 @@ class SingleGyroSummary:
         return cls(r.quat_wxyz.copy(), r.heading_deg, r.init_index, r.static_gyro_bias_frd_radps)
 
 
+def vertical_axis_frame(accel_frd_mps2) -> np.ndarray:
+    """Proper rotation ``P`` (device FRD → single-gyro frame, ``v' = P v``): the cyclic axis
+    permutation that brings the device axis closest to the vertical (largest median |specific
+    force|) onto z, turned 180° about x when that axis points up (z down, as in FRD). The
+    single-gyro design (§4.3.3) keeps the z gyro only, and a device on a belt may hold any of
+    its axes vertical."""
+    f = np.nanmedian(np.asarray(accel_frd_mps2, float), axis=0)
+    k = int(np.argmax(np.abs(f)))
+    P = np.eye(3)[[(k + 1) % 3, (k + 2) % 3, k]]
+    if f[k] > 0.0:  # that axis points up: turn 180° about x' so that z' points down
+        P = np.diag([1.0, -1.0, -1.0]) @ P
+    return P
+
+
+def run_single_gyro(t_s, gyro, accel, mag, settings: af.Settings) -> SingleGyroSummary:
+    """The single-gyro filter on the near-vertical gyro axis (:func:`vertical_axis_frame`):
+    inputs and magnetometer calibration rotated into that frame, the other two gyros dropped,
+    the attitude rotated back to the device frame."""
+    P = vertical_axis_frame(accel)
+    g1 = gyro @ P.T
+    g1[:, :2] = 0.0
+    soft = np.asarray(settings.mag_soft_iron_correction, float).reshape(3, 3)
+    rotated = dataclasses.replace(
+        settings, single_gyro=True,
+        mag_hard_iron_frd_T=tuple(P @ np.asarray(settings.mag_hard_iron_frd_T, float)),
+        mag_soft_iron_correction=tuple((P @ soft @ P.T).ravel()))
+    r = af.run_attitude_filter(t_s, g1, accel @ P.T, mag @ P.T, rotated)
+    q = fr.quat_multiply(r.quat_wxyz, fr.rotmat_to_quat(P))
+    heading = np.full(len(q), np.nan)
+    ok = np.isfinite(q).all(axis=1)
+    heading[ok] = fr.device_heading_deg(q[ok], settings.easr_threshold_deg)
+    return SingleGyroSummary(q, heading, r.init_index, P.T @ r.static_gyro_bias_frd_radps)
+
+
 @dataclass
 class AttitudeEstimate:
     """Everything the stage computed (also what the benchmarks score)."""
@@ -471,16 +506,13 @@ def estimate(block: Block, s: AttitudeSettings) -> AttitudeEstimate:
     with ThreadPoolExecutor(2) as pool:
         sg_future = peers_future = None
         if s.single_gyro and has_mag:
-            g1 = gyro.copy()
-            g1[:, :2] = 0.0
-            sg_future = pool.submit(af.run_attitude_filter, t_s, g1, accel, mag_in,
-                                    make(**{**kwargs, "single_gyro": True}))
+            sg_future = pool.submit(run_single_gyro, t_s, gyro, accel, mag_in, settings)
         if s.peers and has_mag:
             peers_future = pool.submit(lambda: {
                 "fusion": run_fusion(t_s, gyro, accel, mag_cal, gravity),
                 "vqf": run_vqf(t_s, gyro, accel, mag_cal)})
         res = af.run_attitude_filter(t_s, gyro, accel, mag_in, settings)
-        sg = SingleGyroSummary.of(sg_future.result()) if sg_future is not None else None
+        sg = sg_future.result() if sg_future is not None else None
         peers = peers_future.result() if peers_future is not None else {}
         sg_future = peers_future = None  # a finished future holds its result
     th = s.easr_threshold_deg
