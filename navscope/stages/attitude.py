@@ -406,15 +406,11 @@ class SingleGyroSummary:
 def vertical_axis_frame(accel_frd_mps2) -> np.ndarray:
     """Proper rotation ``P`` (device FRD → single-gyro frame, ``v' = P v``): the cyclic axis
     permutation that brings the device axis closest to the vertical (largest median |specific
-    force|) onto z, turned 180° about x when that axis points up (z down, as in FRD). The
-    single-gyro design (§4.3.3) keeps the z gyro only, and a device on a belt may hold any of
-    its axes vertical."""
+    force|) onto z (up or down). The single-gyro design (§4.3.3) keeps the z gyro only, and a
+    device on a belt may hold any of its axes vertical."""
     f = np.nanmedian(np.asarray(accel_frd_mps2, float), axis=0)
     k = int(np.argmax(np.abs(f)))
-    P = np.eye(3)[[(k + 1) % 3, (k + 2) % 3, k]]
-    if f[k] > 0.0:  # that axis points up: turn 180° about x' so that z' points down
-        P = np.diag([1.0, -1.0, -1.0]) @ P
-    return P
+    return np.eye(3)[[(k + 1) % 3, (k + 2) % 3, k]]
 
 
 def run_single_gyro(t_s, gyro, accel, mag, settings: af.Settings) -> SingleGyroSummary:
