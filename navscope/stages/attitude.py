@@ -34,8 +34,8 @@ above it); internals and the 3-D frame at ``internals_rate_hz`` (flags: any-set 
 
 from __future__ import annotations
 
-import math
 import dataclasses
+import math
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -394,13 +394,9 @@ class SingleGyroSummary:
     """What is kept of the single-gyro run (its full result would double the stage's memory)."""
 
     quat_wxyz: np.ndarray  # (N, 4) body FRD -> NED
-    heading_deg: np.ndarray  # (N,) filter heading, deg
+    heading_deg: np.ndarray  # (N,) device heading (EASR), deg
     init_index: int
     static_gyro_bias_frd_radps: np.ndarray  # (3,)
-
-    @classmethod
-    def of(cls, r: af.AttitudeResult) -> SingleGyroSummary:
-        return cls(r.quat_wxyz.copy(), r.heading_deg, r.init_index, r.static_gyro_bias_frd_radps)
 
 
 def vertical_axis_frame(accel_frd_mps2) -> np.ndarray:
@@ -577,12 +573,12 @@ class AttitudeStage:
 
     name = "attitude"
     after = ("spp",)  # stages whose products it reads
+    Settings = AttitudeSettings
 
     @staticmethod
     def after_for(block: Block) -> tuple[str, ...]:
         """The SPP position is only read for the WMM site when the receiver has no fix."""
         return () if first_fix(block) is not None else ("spp",)
-    Settings = AttitudeSettings
 
     def __init__(self, settings: AttitudeSettings):
         self.settings = settings
