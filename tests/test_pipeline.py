@@ -102,7 +102,7 @@ def _pipeline(*specs):
 
 def test_dependencies_and_event_order():
     # c waits for a; b is independent and slow, so it finishes last on 3 threads
-    p, log = _pipeline(("a", (), 0.05), ("b", (), 0.3), ("c", ("a",), 0.0))
+    p, log = _pipeline(("a", (), 0.05), ("b", (), 1.0), ("c", ("a",), 0.0))
     sink = CaptureSink()
     p.run([Block(start_ns=0)], sink, workers=3)
     times = {name: (s, e) for name, s, e in log}
