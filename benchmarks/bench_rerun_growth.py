@@ -4,7 +4,7 @@ The live view sends many small ``send_columns`` batches (one per entity every 0.
 ``FileSink``. This script does only that — no navscope code — to separate the SDK's own memory
 growth from navscope's: ``--windows`` windows of ``--entities`` 100 Hz scalar series (20 rows
 each), RSS sampled every 1 000 windows after a 2 000-window warm-up. Upstream report of the
-same growth with a file sink: https://github.com/rerun-io/rerun/issues/12623 (open).
+same growth with a file sink: https://github.com/rerun-io/rerun/issues/12623.
 
     python benchmarks/bench_rerun_growth.py [--windows 12000] [--entities 6] [--json OUT]
 """
