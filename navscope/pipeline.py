@@ -79,21 +79,6 @@ class Events:
         with self._lock:
             self._rows.append((int(t_ns), key, len(self._rows), text, level))
 
-    def __len__(self) -> int:
-        return len(self._rows)
-
-    @property
-    def t_ns(self) -> list[int]:
-        return [r[0] for r in self._rows]
-
-    @property
-    def text(self) -> list[str]:
-        return [r[3] for r in self._rows]
-
-    @property
-    def level(self) -> list[str]:
-        return [r[4] for r in self._rows]
-
     def flush(self, sink) -> None:
         if self._rows:
             rows = sorted(self._rows, key=lambda r: r[:3])
