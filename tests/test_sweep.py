@@ -178,6 +178,21 @@ def test_killed_worker_loses_and_duplicates_nothing(tmp_path):
     assert result["run"].computed == 4
 
 
+def test_temporaries_of_a_killed_writer_are_removed(tmp_path):
+    """A worker killed between writing a result's temporary and renaming it (a broken pool
+    terminates every worker) leaves ``.tmp-`` files; the finished sweep holds none."""
+    spec = _crash_spec(tmp_path)
+    out = tmp_path / "out"
+    point = spec.points[2]
+    for rel in ("results", f"points/{point.point_id}"):
+        (out / rel).mkdir(parents=True, exist_ok=True)
+        (out / rel / f".tmp-0123abcd-{point.point_id}.json").write_text('{"half": ')
+    sweep(spec, str(out), ProcessPoolBackend(2))
+    rows = _assert_complete(out, spec)
+    assert [r["status"] for r in rows] == ["ok"] * 4
+    assert not [n for n in os.listdir(out / "points" / point.point_id) if ".tmp-" in n]
+
+
 def test_killed_dask_worker_loses_and_duplicates_nothing(tmp_path, dask_client):
     from navscope.sweep.backends import DaskBackend
 

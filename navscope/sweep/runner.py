@@ -288,5 +288,9 @@ def run_sweep(points: list[Point], location: str, backend, on_row: Callable | No
                 _write(store, p, failed_row(p, attempts_of(store, p),
                                             "the backend could not run the point"))
             todo = []
+    # a worker killed by a broken pool may leave a half-written temporary; none runs now
+    store.remove_temporaries(RESULTS)
+    for p in points:
+        store.remove_temporaries(point_rel(p))
     rows = [json.loads(store.read_bytes(result_rel(p))) for p in points]
     return SweepRun(rows, computed, time.monotonic() - t0)

@@ -123,6 +123,14 @@ class Store:
         elif self.fs.exists(path):
             self.fs.rm(path)
 
+    def remove_temporaries(self, rel: str) -> int:
+        """Remove the temporary files a killed writer left under ``rel`` (``.tmp-`` names of
+        :meth:`write_atomic` and :meth:`put_file`); call only while no worker writes there."""
+        stale = [n for n in self.listdir(rel) if n.startswith(".tmp-") or ".tmp-" in n]
+        for name in stale:
+            self.remove(f"{rel}/{name}" if rel else name)
+        return len(stale)
+
     def work_dir(self, rel: str) -> tuple[str, object]:
         """A local directory for the files of one point: inside the store when it is local,
         else a temporary directory (returned with its cleanup handle)."""
