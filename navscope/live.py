@@ -5,6 +5,7 @@ Data flow (DESIGN.md: live and replay share the pipeline code, only the source d
     recorder writer thread: decoded (topic, message) ──► RecordingWriter (MCAP, never dropped)
                                   └─► LiveView.offer ──► bounded deque (drop-oldest, counted)
     live thread, every window_s:  deque ──► Block ──► SensorsStage, GpsStage ──► Rerun sink
+                                  (--estimators: + LiveHybridStage, the causal navigator)
 
 * The MCAP never waits for the view: ``offer`` is one ``deque.append`` on the writer thread;
   when the view falls behind by ``max_queue`` messages the oldest are dropped from the *view*
@@ -12,11 +13,14 @@ Data flow (DESIGN.md: live and replay share the pipeline code, only the source d
 * The raw sensor entities are logged by the replay's own ``sensors`` and ``gps`` stages, fed
   with short windows (:class:`navscope.pipeline.Block`, columns built exactly as
   ``navscope.source.load`` builds them), so a live view shows the same entities as a replay.
-* Estimators (``--estimators``) run once the recording is finalised: every other replay stage
-  over the MCAP just written, into the same stream. The estimators are batch code (whole-array
-  filters and smoothers, scoring after alignment); running them on short windows would give
-  other results than a replay, and re-running them periodically over everything recorded so
-  far costs O(N²) and duplicates rows. At the end, the live ``.rrd`` equals a replay.
+* Estimators (``--estimators``): while recording, the causal pedestrian navigator
+  (:mod:`navscope.stages.live_hybrid`: streaming attitude filter, PNS features and GPS/PNS
+  hybrid EKF) runs on the live windows and puts ``/map/hybrid_live`` on the map. Once the
+  recording is finalised, every other replay stage runs over the MCAP just written, into the
+  same stream: those are batch code (magnetometer and speed-model calibration on the whole
+  walk, centred windows, smoothers, scoring after alignment), which short windows would change,
+  and re-running them periodically over everything so far costs O(N²) and duplicates rows. At
+  the end, the live ``.rrd`` equals a replay with ``--set live_hybrid.enabled=true``.
 * The blueprint (``--blueprint``) is sent first, so a viewer shows the layout from the start.
 """
 
@@ -33,10 +37,12 @@ from navscope.pipeline import Block, Pipeline, default_workers
 from navscope.sink import LocalWebViewer, RerunSink, ViewerError
 from navscope.source import load, open_recording
 from navscope.stages.basic import GpsStage, SensorsStage
+from navscope.stages.live_hybrid import LiveHybridStage
 from recorders import cdr
 
 LIVE_STAGES = (SensorsStage, GpsStage)
 LIVE_NAMES = frozenset(c.name for c in LIVE_STAGES)
+ESTIMATOR_STAGES = (LiveHybridStage,)  # causal estimators on the live windows (--estimators)
 LATENCY_EVERY = 50  # sample one message in 50 for the latency figure
 
 
@@ -100,6 +106,14 @@ class _Quiet:
         self.stage.finish(_Discard())
 
 
+class _Done(_Quiet):
+    """A live estimator: it ran on the live windows, so it sits out the final run (keeping its
+    place, so that the ``/events`` lines sort as in a replay)."""
+
+    def wants(self, block) -> bool:
+        return False
+
+
 def window_block(items: list[tuple[str, object, int]], start_ns: int | None = None,
                  origin_lla=None) -> Block:
     """A :class:`Block` of ``(topic, message, host receive ns)`` items: fixed-layout topics as
@@ -138,11 +152,17 @@ class LiveView:
 
     def __init__(self, sink: RerunSink, overrides: dict | None = None, *,
                  estimators: bool = False, window_s: float = 0.2, max_queue: int = 50_000):
-        self.overrides = overrides or {}
+        self.overrides = {k: dict(v) for k, v in (overrides or {}).items()}
         config.check_sections(self.overrides, {c.name for c in stages.ALL})
         self.sink, self.estimators, self.window_s = sink, estimators, window_s
-        self.pipeline = Pipeline(list(LIVE_STAGES), {k: v for k, v in self.overrides.items()
-                                                     if k in LIVE_NAMES})
+        classes = list(LIVE_STAGES)
+        if estimators:
+            classes += ESTIMATOR_STAGES
+            for cls in ESTIMATOR_STAGES:  # on unless switched off (off by default in replay)
+                self.overrides.setdefault(cls.name, {}).setdefault("enabled", True)
+        known = {c.name for c in classes} | {n for c in classes for n in getattr(c, "uses", {})}
+        self.pipeline = Pipeline(classes, {k: v for k, v in self.overrides.items()
+                                           if k in known})
         for stage in self.pipeline.stages:
             if isinstance(stage, GpsStage):
                 stage.live = True
@@ -174,7 +194,8 @@ class LiveView:
 
     def _run(self) -> None:
         try:
-            self.pipeline.run(self._windows(), self.sink)
+            # with the estimators, the final replay sends the live lines with its own
+            self.pipeline.run(self._windows(), self.sink, flush_events=not self.estimators)
         except Exception as exc:  # noqa: BLE001 - a view failure must not stop the recording
             self.error = f"{type(exc).__name__}: {exc}"
             self._queue.clear()
@@ -224,13 +245,21 @@ class LiveView:
         if mcap_path is None or self.error is not None:
             self.estimator_error = ("not run: the recording was not finalised"
                                     if mcap_path is None else "not run: the live view failed")
+            if self.sink is not None:
+                self.pipeline.events.flush(self.sink)
         else:
             block = load(open_recording(mcap_path))
             pipeline = Pipeline(stages.ALL, self.overrides)
-            pipeline.stages = [_Quiet(s) if s.name in LIVE_NAMES else s
+            live_estimators = {c.name for c in ESTIMATOR_STAGES}
+            pipeline.stages = [_Quiet(s) if s.name in LIVE_NAMES else
+                               _Done(s) if s.name in live_estimators else s
                                for s in pipeline.stages]
+            index = {s.name: i for i, s in enumerate(pipeline.stages)}
+            pipeline.events.merge(self.pipeline.events, {
+                i: index[s.name] for i, s in enumerate(self.pipeline.stages) if s.name in index})
             pipeline.run([block], self.sink, default_workers())
-            self.estimator_stages = [n for n in pipeline.ran if n not in LIVE_NAMES]
+            self.estimator_stages = [n for n in self.pipeline.ran if n in live_estimators] + [
+                n for n in pipeline.ran if n not in LIVE_NAMES]
 
     def lines(self) -> list[str]:
         out = [f"live view: {self.shown} messages shown, {self.dropped} dropped "

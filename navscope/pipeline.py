@@ -13,6 +13,8 @@ A stage is a small object (the *stage interface*):
   results other stages need into ``block.products``. Called once per block, in time order; a
   stage keeps whatever state it needs between blocks;
 * ``finish(sink)``: after the last block (summary metrics);
+* ``uses`` (optional): ``{section: Settings class}`` of other stages whose settings it shares;
+  they are built from the same overrides and passed to its constructor by section name;
 * ``after``: names of the stages whose products (or ENU origin) it reads, or a method
   ``after_for(block)`` giving those it needs for that block; with ``workers > 1`` a stage
   starts once those of them that come earlier in the pipeline are done, and stages with no
@@ -79,6 +81,15 @@ class Events:
         with self._lock:
             self._rows.append((int(t_ns), key, len(self._rows), text, level))
 
+    def merge(self, other: Events, index_of: dict[int, int]) -> None:
+        """Take the unsent lines of ``other`` (another pipeline's), their stage indices mapped
+        to this pipeline's by ``index_of``."""
+        with self._lock:
+            for t, (phase, index), _n, text, level in other._rows:
+                self._rows.append((t, (phase, index_of.get(index, index)), len(self._rows), text,
+                                   level))
+        other._rows = []
+
     def flush(self, sink) -> None:
         if self._rows:
             rows = sorted(self._rows, key=lambda r: r[:3])
@@ -91,18 +102,22 @@ class Pipeline:
     """Builds the stages with their settings and runs blocks through them."""
 
     def __init__(self, stage_classes: list[type], overrides: dict[str, dict]):
-        config.check_sections(overrides, {c.name for c in stage_classes})
+        config.check_sections(overrides, {c.name for c in stage_classes}
+                              | {n for c in stage_classes for n in getattr(c, "uses", {})})
         self.stages = []
         for cls in stage_classes:
             settings = config.build(cls.Settings, cls.name, overrides.get(cls.name, {}))
             if getattr(settings, "enabled", True):
-                self.stages.append(cls(settings))
+                shared = {n: config.build(scls, n, overrides.get(n, {}))
+                          for n, scls in getattr(cls, "uses", {}).items()}
+                self.stages.append(cls(settings, **shared))
         self.events = Events()
         self.ran: list[str] = []
 
-    def run(self, blocks, sink, workers: int = 1) -> None:
+    def run(self, blocks, sink, workers: int = 1, flush_events: bool = True) -> None:
         """Every block through the stages, then ``finish``; ``workers > 1`` runs independent
-        stages of a block on that many threads (see the module docstring)."""
+        stages of a block on that many threads (see the module docstring). ``flush_events``
+        False keeps the ``/events`` lines for another pipeline (:meth:`Events.merge`)."""
         for block in blocks:
             block.products["events"] = self.events
             if workers > 1:
@@ -117,7 +132,8 @@ class Pipeline:
                 self.events.set_stage(1, index)
                 stage.finish(sink)
         self.events.set_stage(0, -1)
-        self.events.flush(sink)
+        if flush_events:
+            self.events.flush(sink)
 
     def _process(self, index: int, block: Block, sink) -> None:
         stage = self.stages[index]

@@ -8,6 +8,7 @@ import pymap3d
 
 from estimators.frames import euler_zyx_to_quat
 from estimators.gnss.ephemeris import GpsEphemeris
+from recorders import cdr
 from recorders import messages as m
 from recorders.mcap_io import RecordingWriter
 
@@ -93,3 +94,32 @@ def write_circle_recording(path, duration_s: float = 60.0, **writer_kw) -> dict:
                 1.4 * np.sin(heading[i]), 1.4 * np.cos(heading[i]), 0.0)))
             w.write("/gps/quality", m.GpsQuality(int(stamps[i]), 3, 1.1, 1.5, 1.9, 8))
     return {"imu": imu, "truth": truth}
+
+
+# -- what a recorder hands the live view -----------------------------------------------------------
+LIVE_CLASSES = {"/imu": m.Imu, "/imu/mag": m.MagneticField, "/imu/temperature": m.Temperature,
+                "/baro": m.FluidPressure, "/baro/temperature": m.Temperature,
+                "/gps/fix": m.NavSatFix, "/gps/velocity": m.GpsVelocity}
+LIVE_TOPICS = [*LIVE_CLASSES, "/gps/quality"]
+
+
+def live_items(block) -> list[tuple[str, object, int]]:
+    """The device topics of a loaded recording as the recorder's decoded ``(topic, message,
+    host receive ns)`` items, in receive order."""
+    items = []
+    for topic, cls in LIVE_CLASSES.items():
+        cols = block.columns.get(topic)
+        if cols is not None and len(cols["stamp_ns"]):
+            items += [(topic, msg, int(t)) for msg, t in
+                      zip(cdr.columns_to_messages(cls, cols), cols["log_time_ns"], strict=True)]
+    items += [("/gps/quality", q, int(q.stamp_ns)) for q in block.messages.get("/gps/quality", [])]
+    items.sort(key=lambda x: x[2])
+    return items
+
+
+def live_windows(items, window_ns: int = 200_000_000) -> list[list]:
+    """``items`` cut into windows of host receive time (the live view's ``window_s``)."""
+    windows: dict[int, list] = {}
+    for item in items:
+        windows.setdefault((item[2] - items[0][2]) // window_ns, []).append(item)
+    return list(windows.values())

@@ -315,6 +315,42 @@ def test_streaming_equals_batch():
     assert np.allclose(st.quat_wxyz, res.ikf_quat_wxyz[-1])
 
 
+def _stream(filt, m, start=0, stop=None):
+    return np.array([filt.update(m.t_s[k], m.gyro_frd_radps[k], m.accel_frd_mps2[k],
+                                 m.mag_frd_T[k]).heading_deg
+                     for k in range(start, m.t_s.size if stop is None else stop)])
+
+
+def test_calibration_and_reference_set_in_flight():
+    """``set_mag_calibration`` / ``set_reference`` (live: known only once the calibration turn
+    is over, or at the first fix) act as the same settings given at construction, from the next
+    sample on; set mid-run, the heading converges to the calibrated one."""
+    m = make_motion(seed=23, duration_s=60.0, kind="walk", rest_s=5.0)
+    hard, soft = tuple(m.hard_iron_T), np.linalg.inv(m.soft_iron)
+    ref = af.Settings(reference_field_T=B_TOTAL_T, reference_dip_deg=DIP_DEG,
+                      declination_deg=DECL_DEG, mag_hard_iron_frd_T=hard,
+                      mag_soft_iron_correction=tuple(soft.ravel()))
+    expected = _stream(af.AttitudeFilter(ref), m)
+    before = af.AttitudeFilter()  # nothing known: reference learnt, no calibration
+    before.set_reference(DECL_DEG, B_TOTAL_T, DIP_DEG, ref.gravity_mps2)
+    before.set_mag_calibration(hard, soft)
+    np.testing.assert_array_equal(_stream(before, m), expected)
+    # mid-run: 20 s uncalibrated and with the field learnt from the first samples
+    late, never = af.AttitudeFilter(), af.AttitudeFilter()
+    k = int(np.searchsorted(m.t_s, 20.0))
+    head = _stream(late, m, 0, k)
+    np.testing.assert_array_equal(head, _stream(never, m, 0, k))
+    late.set_reference(DECL_DEG, B_TOTAL_T, DIP_DEG, ref.gravity_mps2)
+    late.set_mag_calibration(hard, soft)
+    tail, tail_never = _stream(late, m, k), _stream(never, m, k)
+    settled = m.t_s[k:] > 40.0
+    err = np.abs(heading_error_deg(tail, m.heading_true_deg[k:]))[settled]
+    err_never = np.abs(heading_error_deg(tail_never, m.heading_true_deg[k:]))[settled]
+    assert np.percentile(err, 95) < 3.0 < np.percentile(err_never, 95)
+    np.testing.assert_allclose(np.abs(heading_error_deg(tail, expected[k:]))[settled].max(), 0,
+                               atol=2.0)
+
+
 def test_easr_heading_continuous_through_pitch_90():
     """Pocket-like synthetic motion swinging through pitch 90° (60°..110°): the filter heading
     is continuous and accurate, the raw-Euler heading of the same attitude jumps by ~180°."""

@@ -33,60 +33,14 @@ from navscope.live import LIVE_STAGES, LiveSink, LiveView
 from navscope.pipeline import Pipeline
 from navscope.sink import RerunSink, rerun_executable
 from navscope.source import load, open_recording
-from recorders import cdr
 from recorders import messages as m
 from recorders.mcap_io import Recording
-from recorders.simdevices import SimBaro, SimGps, SimMti
+from recorders.simdevices import FixArrays, SimBaro, SimGps, SimMti
+from tests.recordings import LIVE_TOPICS, live_items, live_windows
+from tests.rrd_compare import assert_same_rrd
 
 LIVE_ENTITIES = {"/sensors/imu/accel_mps2", "/sensors/imu/gyro_radps", "/sensors/mag/field_uT",
                  "/sensors/baro/pressure_Pa", "/map/gps", "/world/gps", "/sensors/gps/speed_mps"}
-
-
-def rrd_tables(path) -> dict[str, dict]:
-    """Every component column of every entity: {entity: {(index, column): (times, cells)}};
-    static columns (index None) once, not joined to every row of the time index."""
-    import rerun as rr
-
-    store = rr.chunk.RrdReader(str(path)).stream().collect()
-    out = {}
-    for entity in sorted({str(c.entity_path) for c in store.schema().component_columns()}):
-        cols = {}
-        for index in (None, "time"):
-            tbl = store.reader(index=index, contents=entity).to_arrow_table()
-            for name in tbl.column_names:
-                col = tbl.column(name)
-                if (name.startswith(entity + ":") and col.null_count < len(col)
-                        and (None, name) not in cols):
-                    times = tbl.column("time").to_pylist() if index else None
-                    cols[(index, name)] = (times, col.to_pylist())
-        out[entity] = cols
-    return out
-
-
-def _flat(x) -> list:
-    if isinstance(x, list | tuple):
-        return [v for y in x for v in _flat(y)]
-    return [x]
-
-
-def assert_same_rrd(a, b, rtol=1e-9, atol=1e-9) -> None:
-    """The same entities, columns, times and values (NaN equal to NaN) in two ``.rrd``."""
-    ta, tb = rrd_tables(a), rrd_tables(b)
-    assert set(ta) == set(tb), (set(ta) - set(tb), set(tb) - set(ta))
-    for entity in ta:
-        assert set(ta[entity]) == set(tb[entity]), entity
-        for key, (times_a, cells_a) in ta[entity].items():
-            times_b, cells_b = tb[entity][key]
-            assert times_a == times_b, (entity, key)
-            fa, fb = _flat(cells_a), _flat(cells_b)
-            assert len(fa) == len(fb), (entity, key)
-            if all(isinstance(v, int | float) or v is None for v in fa + fb):
-                xa = np.array([np.nan if v is None else v for v in fa], float)
-                xb = np.array([np.nan if v is None else v for v in fb], float)
-                np.testing.assert_allclose(xa, xb, rtol=rtol, atol=atol, equal_nan=True,
-                                           err_msg=f"{entity} {key}")
-            else:
-                assert fa == fb, (entity, key)
 
 
 def _free_port() -> int:
@@ -208,34 +162,62 @@ def test_live_rrd_has_the_mcap_values_while_recording_and_equals_a_replay(tmp_pa
 
     # the estimators' entities (and every other one) as a replay of the MCAP logs them
     replay = tmp_path / "replay.rrd"
-    assert cli.main(["replay", str(out), "--save", str(replay)]) == 0
+    assert cli.main(["replay", str(out), "--save", str(replay),
+                     "--set", "live_hybrid.enabled=true"]) == 0
     estimated = set(rrd.entities) - LIVE_ENTITIES
     assert {"/attitude/euler_raw", "/heading/filter", "/baro/height_m"} <= estimated
     assert_same_rrd(live, replay)
 
 
-TOPIC_CLASSES = {"/imu": m.Imu, "/imu/mag": m.MagneticField, "/imu/temperature": m.Temperature,
-                 "/baro": m.FluidPressure, "/baro/temperature": m.Temperature,
-                 "/gps/fix": m.NavSatFix, "/gps/velocity": m.GpsVelocity}
+def test_live_estimates_reach_the_map_while_recording(tmp_path):
+    """``--estimators``: the causal hybrid (``/map/hybrid_live``) is in the live stream while
+    the recording runs, about ``live_hybrid.hold_s`` behind the newest sample, at the fixes of a
+    standing receiver."""
+    n = 600
+    lat, lon, h = np.full(n, 43.5605), np.full(n, 1.4685), np.full(n, 150.0)
+    mti = SimMti(tmp_path / "mti", rate_hz=100).start()
+    gps = SimGps(tmp_path / "gps", source=FixArrays(lat, lon, h, np.zeros((n, 3)))).start()
+    out, live = tmp_path / "rec.mcap", tmp_path / "live.rrd"
+    proc = subprocess.Popen([sys.executable, "-m", "navscope.cli", "record", "--mti",
+                             mti.link_path, "--gps", gps.link_path, "-o", str(out), "--save",
+                             str(live), "--estimators"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert mti.wait_connected(60), "the recorder did not open the MTi port"
+        seen = []
+
+        def on_map():
+            try:
+                seen.append(_read_growing(live, "/map/hybrid_live"))
+            except AssertionError:  # not there yet
+                return False
+            return True
+
+        assert _wait_for(lambda: len(gps.sent) >= 3 and on_map(), 60), "no live estimate"
+        track = seen[-1]
+        assert (track.read_ns - track.t_ns.max()) / 1e9 < 3.0  # hold_s 1 s + windows
+        assert proc.poll() is None  # still recording
+        proc.send_signal(signal.SIGINT)
+    finally:
+        stdout, stderr = proc.communicate(timeout=180)
+        mti.stop()
+        gps.stop()
+    assert proc.returncode == 0, stderr
+    ran = next(x for x in stdout.splitlines() if "estimators on the recording:" in x)
+    assert "live_hybrid" in ran, stdout
+    final = RrdData(live).series("/map/hybrid_live").values
+    north = (final[:, 0] - 43.5605) * 111_132.0
+    east = (final[:, 1] - 1.4685) * 111_320.0 * np.cos(np.radians(43.5605))
+    assert np.hypot(north, east).max() < 5.0  # m: on the standing receiver's fixes
 
 
 def test_live_stages_on_windows_equal_one_block(tmp_path):
     """The default recording cut into 0.2 s windows (host receive time) through the live
     stages, decimated by 3, logs exactly what the same stages log on the whole block: the
     decimation phase, the GPS course wraps between windows and the trails carry over."""
-    topics = [*TOPIC_CLASSES, "/gps/quality"]
-    block = load(open_recording(datasets.default_recording()), topics=topics)
-    items = []
-    for topic, cls in TOPIC_CLASSES.items():
-        cols = block.columns.get(topic)
-        if cols is not None and len(cols["stamp_ns"]):
-            items += [(topic, msg, int(t)) for msg, t in
-                      zip(cdr.columns_to_messages(cls, cols), cols["log_time_ns"], strict=True)]
-    items += [("/gps/quality", q, int(q.stamp_ns)) for q in block.messages["/gps/quality"]]
-    items.sort(key=lambda x: x[2])
-    windows: dict[int, list] = {}
-    for item in items:
-        windows.setdefault((item[2] - items[0][2]) // 200_000_000, []).append(item)
+    block = load(open_recording(datasets.default_recording()), topics=LIVE_TOPICS)
+    items = live_items(block)
+    windows = live_windows(items)
     assert len(windows) > 500
     overrides = {"sensors": {"decimate": 3}}
 
@@ -246,7 +228,7 @@ def test_live_stages_on_windows_equal_one_block(tmp_path):
     sink = LiveSink("w")
     sink.save(tmp_path / "live.rrd")
     view = LiveView(sink, overrides)
-    view.pipeline.run(view.blocks(windows.values()), sink)
+    view.pipeline.run(view.blocks(windows), sink)
     sink.close()
 
     course = RrdData(tmp_path / "batch.rrd").series("/heading/gps").values

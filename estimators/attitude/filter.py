@@ -33,7 +33,7 @@ the EASR heading's sensitivity to the tilt error.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import NamedTuple
 
 import numba
@@ -1142,6 +1142,39 @@ class AttitudeFilter:
     @property
     def state(self) -> State:
         return self._core.state()
+
+    def set_mag_calibration(self, hard_iron_frd_T, soft_iron_correction,
+                            reference_field_T: float | None = None,
+                            reference_dip_deg: float | None = None) -> None:
+        """Calibrate the field from the next sample on: ``m = W·(m_raw − b)`` with the hard iron
+        ``b`` (T, FRD) and soft-iron correction ``W`` (3×3), optionally with a new reference
+        magnitude (T) and dip (deg). Live, a calibration turn is known only once it is over;
+        the heading filter then converges to the calibrated magnetic heading."""
+        b = np.asarray(hard_iron_frd_T, float).reshape(3)
+        w = np.asarray(soft_iron_correction, float).reshape(3, 3)
+        self._change(mag_hard_iron_frd_T=tuple(b), mag_soft_iron_correction=tuple(w.ravel()))
+        self._core.mag_off[:] = b
+        self._core.mag_w[:] = w
+        if reference_field_T is not None or reference_dip_deg is not None:
+            p = self.settings
+            self.set_reference(p.declination_deg, p.reference_field_T if reference_field_T
+                               is None else reference_field_T, p.reference_dip_deg if
+                               reference_dip_deg is None else reference_dip_deg, p.gravity_mps2)
+
+    def set_reference(self, declination_deg: float, field_T: float, dip_deg: float,
+                      gravity_mps2: float) -> None:
+        """Use a site's declination (deg), field magnitude (T), dip (deg, positive down) and
+        gravity (m/s²) from the next sample on (live: the WMM once the first fix is known)."""
+        self._change(declination_deg=float(declination_deg), reference_field_T=float(field_T),
+                     reference_dip_deg=float(dip_deg), gravity_mps2=float(gravity_mps2))
+        c = self._core
+        if c.prm is not None:
+            c.prm = c.prm._replace(decl=float(declination_deg) * DEG, ref_field=float(field_T),
+                                   ref_dip=float(dip_deg) * DEG, gravity=float(gravity_mps2))
+
+    def _change(self, **changes) -> None:
+        self.settings = replace(self.settings, **changes)
+        self._core.settings = self.settings
 
     def update(self, t_s: float, gyro_frd_radps, accel_frd_mps2, mag_frd_T) -> Output:
         """Process one sample. Returns heading (deg, [−180, 180)), σ (deg), attitude, flags."""

@@ -33,7 +33,6 @@ Unconstrained mode (device moving relative to the walker, §3.5.4) — method ch
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 
 import numba
@@ -44,7 +43,6 @@ from estimators import frames
 from .speed_model import LinearSpeedModel, SpeedClassTable
 from .step_frequency import (
     DEFAULT_BAND_HZ,
-    _parabolic_offset,
     cumsum0,
     sliding_periodogram_frequency,
     window_bounds,
@@ -185,6 +183,135 @@ def walking_direction(specific_force_frd_mps2, quat_b2n_wxyz, sample_rate_hz: fl
         z.append(((sz[hi] - sz[lo]) - m * sum_ph) / cnt)
     az, lin, coh = _direction_from_amplitudes(*z, forward_leads_vertical)
     return WalkingDirection(az, lin, coh)
+
+
+@numba.njit(cache=True)
+def _causal_features(ring, pos, count, n_walk, ph_re, ph_im, grid_hz):
+    """MEAN, STD (population) of the ``count`` newest samples of the ring buffer (``pos``: the
+    next write index), the variance of the ``n_walk`` newest and FREQ: the peak of the
+    mean-removed DFT power on the ``grid_hz`` phasors (window-start phase), refined by a
+    parabola on log power (:func:`estimators.pedestrian.step_frequency._parabolic_offset`)."""
+    size = ring.size
+    start = (pos - count) % size
+    mean = 0.0
+    for i in range(count):
+        mean += ring[(start + i) % size]
+    mean /= count
+    var = 0.0
+    for i in range(count):
+        d = ring[(start + i) % size] - mean
+        var += d * d
+    std = math.sqrt(var / count)
+    nw = min(n_walk, count)
+    mw = 0.0
+    for i in range(count - nw, count):
+        mw += ring[(start + i) % size]
+    mw /= nw
+    vw = 0.0
+    for i in range(count - nw, count):
+        d = ring[(start + i) % size] - mw
+        vw += d * d
+    vw /= nw
+    n_grid = grid_hz.size
+    power = np.empty(n_grid)
+    for g in range(n_grid):
+        xr = 0.0
+        xi = 0.0
+        for i in range(count):
+            y = ring[(start + i) % size] - mean
+            xr += ph_re[g, i] * y
+            xi += ph_im[g, i] * y
+        power[g] = (xr * xr + xi * xi) / count
+    k = int(np.argmax(power))
+    if power[k] <= 0.0:
+        return mean, std, vw, np.nan
+    off = 0.0
+    if 0 < k < n_grid - 1:
+        ym1 = math.log(max(power[k - 1], 1e-300))
+        y0 = math.log(power[k])
+        yp1 = math.log(max(power[k + 1], 1e-300))
+        den = ym1 - 2.0 * y0 + yp1
+        if den < 0.0:
+            o = 0.5 * (ym1 - yp1) / den
+            if np.isfinite(o):
+                off = min(max(o, -0.5), 0.5)
+    return mean, std, vw, grid_hz[k] + off * (grid_hz[1] - grid_hz[0])
+
+
+@numba.njit(cache=True)
+def _unconstrained_step(dirbuf, fbuf, gbuf, st, f_b, q, gravity, phase, psi_dev, fwd):
+    """One sample of the streaming unconstrained direction (:meth:`PnsNavigator._unconstrained`)
+    on ring buffers: ``dirbuf`` rows (acc N, E, Up m/s², phasor re, im, device heading rad),
+    ``fbuf`` the specific force, ``gbuf`` the normalised gravity directions; ``st`` = [dir
+    next, dir count, f next, f count, g next, g count]. Returns (raw azimuth, raw offset, tilt
+    change), rad."""
+    # navigation-frame acceleration: v' = v + w·t + u×t, t = 2·u×v (frames.quat_rotate)
+    w, ux, uy, uz = q[0], q[1], q[2], q[3]
+    tx = 2.0 * (uy * f_b[2] - uz * f_b[1])
+    ty = 2.0 * (uz * f_b[0] - ux * f_b[2])
+    tz = 2.0 * (ux * f_b[1] - uy * f_b[0])
+    fn = f_b[0] + w * tx + (uy * tz - uz * ty)
+    fe = f_b[1] + w * ty + (uz * tx - ux * tz)
+    fd = f_b[2] + w * tz + (ux * ty - uy * tx)
+    n_dir = dirbuf.shape[0]
+    k = int(st[0])
+    dirbuf[k, 0], dirbuf[k, 1], dirbuf[k, 2] = fn, fe, -(fd + gravity)
+    dirbuf[k, 3], dirbuf[k, 4], dirbuf[k, 5] = math.cos(phase), -math.sin(phase), psi_dev
+    st[0] = (k + 1) % n_dir
+    st[1] = min(st[1] + 1, n_dir)
+    cnt = int(st[1])
+    start = (int(st[0]) - cnt) % n_dir
+    z = np.zeros(3, np.complex128)
+    sum_ph = 0j
+    sc = 0.0
+    ss = 0.0
+    for c in range(3):
+        sx = 0.0
+        sxp = 0j
+        for i in range(cnt):
+            r = (start + i) % n_dir
+            ph = complex(dirbuf[r, 3], dirbuf[r, 4])
+            sx += dirbuf[r, c]
+            sxp += dirbuf[r, c] * ph
+            if c == 0:
+                sum_ph += ph
+                sc += math.cos(dirbuf[r, 5])
+                ss += math.sin(dirbuf[r, 5])
+        z[c] = (sxp - sx / cnt * sum_ph) / cnt
+    c_nn = z[0].real ** 2 + z[0].imag ** 2
+    c_ee = z[1].real ** 2 + z[1].imag ** 2
+    c_ne = (z[0] * np.conj(z[1])).real
+    theta = 0.5 * math.atan2(2.0 * c_ne, c_nn - c_ee)
+    z_f = math.cos(theta) * z[0] + math.sin(theta) * z[1]
+    s_im = (z_f * np.conj(z[2])).imag
+    if not fwd:
+        s_im = -s_im
+    if s_im < 0:
+        theta += np.pi
+    raw_az = (theta + np.pi) % (2.0 * np.pi) - np.pi
+    psi_win = math.atan2(ss, sc)
+    raw_off = (raw_az - psi_win + np.pi) % (2.0 * np.pi) - np.pi
+    # tilt change of the body-frame gravity direction over move_compare_s
+    n_f = fbuf.shape[0]
+    k = int(st[2])
+    fbuf[k, 0], fbuf[k, 1], fbuf[k, 2] = f_b[0], f_b[1], f_b[2]
+    st[2] = (k + 1) % n_f
+    st[3] = min(st[3] + 1, n_f)
+    gx = gy = gz = 0.0
+    for i in range(int(st[3])):
+        r = (int(st[2]) - 1 - i) % n_f
+        gx += fbuf[r, 0]
+        gy += fbuf[r, 1]
+        gz += fbuf[r, 2]
+    norm = max(math.sqrt(gx * gx + gy * gy + gz * gz), 1e-12)
+    n_g = gbuf.shape[0]
+    k = int(st[4])
+    gbuf[k, 0], gbuf[k, 1], gbuf[k, 2] = gx / norm, gy / norm, gz / norm
+    st[4] = (k + 1) % n_g
+    st[5] = min(st[5] + 1, n_g)
+    old = (int(st[4]) - int(st[5])) % n_g  # lag_tilt samples ago (the first one until then)
+    dot = gbuf[k, 0] * gbuf[old, 0] + gbuf[k, 1] * gbuf[old, 1] + gbuf[k, 2] * gbuf[old, 2]
+    return raw_az, raw_off, math.acos(max(-1.0, min(1.0, dot)))
 
 
 # OffsetTracker state vector (float64, so one compiled kernel serves batch and streaming)
@@ -341,6 +468,10 @@ class PnsOutput:
     step_freq_hz: float
     walking: bool
     device_moved: bool
+    mean_mps2: float = float("nan")
+    """MEAN of the causal feature window (m/s²), as the speed model saw it."""
+    std_mps2: float = float("nan")
+    """STD of the causal feature window (m/s²)."""
 
 
 class PnsNavigator:
@@ -370,10 +501,15 @@ class PnsNavigator:
                                  self._grid_step())
         self.phasor = np.exp(-2j * np.pi * np.outer(self.grid_hz, np.arange(self.n_feat))
                              / self.fs)
-        self.buf_a = deque(maxlen=self.n_feat)
-        self.buf_dir = deque(maxlen=self.n_dir)  # (acc N, E, U, phasor, device heading)
-        self.buf_f = deque(maxlen=self.n_tilt)
-        self.tilt_hist = deque(maxlen=self.lag_tilt + 1)
+        self._ring = np.zeros(self.n_feat)  # |f| of the feature window (ring buffer)
+        self._ring_pos = 0
+        self._ring_count = 0
+        self._ph_re = np.ascontiguousarray(self.phasor.real)
+        self._ph_im = np.ascontiguousarray(self.phasor.imag)
+        self._dirbuf = np.zeros((self.n_dir, 6))  # ring buffers of _unconstrained_step
+        self._fbuf = np.zeros((self.n_tilt, 3))
+        self._gbuf = np.zeros((self.lag_tilt + 1, 3))
+        self._ring_state = np.zeros(6)
         self.phase_rad = 0.0
         self.first = True
         self.tracker = OffsetTracker(self.fs, self.s)
@@ -381,21 +517,6 @@ class PnsNavigator:
 
     def _grid_step(self) -> float:
         return min(0.4 / self.s.window_s, 0.2)
-
-    def _frequency(self, a: np.ndarray) -> float:
-        y = a - a.mean()
-        n = y.size
-        x = self.phasor[:, :n] @ y
-        p = (x.real**2 + x.imag**2) / n
-        i = int(np.argmax(p))
-        if p[i] <= 0:
-            return float("nan")
-        if 0 < i < p.size - 1:
-            off = float(_parabolic_offset(np.log(max(p[i - 1], 1e-300)), np.log(p[i]),
-                                          np.log(max(p[i + 1], 1e-300))))
-        else:
-            off = 0.0
-        return float(self.grid_hz[i] + off * (self.grid_hz[1] - self.grid_hz[0]))
 
     def update(self, time_s: float, specific_force_frd_mps2, quat_b2n_wxyz=None,
                device_heading_rad: float | None = None) -> PnsOutput:
@@ -408,14 +529,18 @@ class PnsNavigator:
             self.north_m += d * math.cos(psi0)
             self.east_m += d * math.sin(psi0)
         north, east = self.north_m, self.east_m
-        self.buf_a.append(math.sqrt(float(f_b @ f_b)))
-        a = np.fromiter(self.buf_a, float)
-        mean = float(a.mean())
-        std = float(a.std())
-        a_w = a[-self.n_walk:]
-        walking = float(a_w.var()) > s.walking_variance_min_m2ps4
-        freq = self._frequency(a)
-        v = float(self.speed_model.speed_mps([mean], [freq], [std])[0])
+        self._ring[self._ring_pos] = math.sqrt(float(f_b @ f_b))
+        self._ring_pos = (self._ring_pos + 1) % self.n_feat
+        self._ring_count = min(self._ring_count + 1, self.n_feat)
+        mean, std, var_w, freq = _causal_features(self._ring, self._ring_pos, self._ring_count,
+                                                  self.n_walk, self._ph_re, self._ph_im,
+                                                  self.grid_hz)
+        walking = var_w > s.walking_variance_min_m2ps4
+        if isinstance(self.speed_model, LinearSpeedModel):
+            c = self.speed_model
+            v = max(c.coef_mean_s * mean + c.coef_freq_m * freq + c.coef_std_s * std, 0.0)
+        else:
+            v = float(self.speed_model.speed_mps([mean], [freq], [std])[0])
         v = v if walking and math.isfinite(v) else 0.0
         if device_heading_rad is None:
             if quat_b2n_wxyz is None:
@@ -431,33 +556,15 @@ class PnsNavigator:
         else:
             psi = float(frames.wrap_rad(device_heading_rad + self.heading_offset_rad))
         self.prev = (float(time_s), v, psi)
-        return PnsOutput(float(time_s), north, east, v, psi, freq, walking, moved)
+        return PnsOutput(float(time_s), north, east, v, psi, freq, walking, moved, mean, std)
 
     def _unconstrained(self, f_b, q, psi_dev, freq, walking) -> tuple[float, bool]:
         s = self.s
-        acc = _nav_accel(f_b, q, s.gravity_mps2)
         self.phase_rad += 2 * math.pi * (freq if math.isfinite(freq) else 0.0) / self.fs
-        self.buf_dir.append((acc[0], acc[1], acc[2], complex(math.cos(self.phase_rad),
-                                                             -math.sin(self.phase_rad)),
-                             psi_dev))
-        arr = np.array(self.buf_dir, dtype=complex)
-        ph = arr[:, 3]
-        z = []
-        for c in range(3):
-            x = arr[:, c].real
-            z.append((np.sum(x * ph) - x.mean() * np.sum(ph)) / x.size)
-        raw_az, _, _ = _direction_from_amplitudes(z[0], z[1], z[2], s.forward_leads_vertical)
-        raw_az = float(raw_az)
-        hd = arr[:, 4].real
-        psi_win = math.atan2(float(np.sum(np.sin(hd))), float(np.sum(np.cos(hd))))
-        raw_off = float(frames.wrap_rad(raw_az - psi_win))
-        # tilt change of the body-frame gravity direction
-        self.buf_f.append(f_b)
-        g = np.sum(np.array(self.buf_f), axis=0)
-        g = g / max(float(np.linalg.norm(g)), 1e-12)
-        self.tilt_hist.append(g)
-        g_prev = self.tilt_hist[0]  # lag_tilt samples ago (the first sample until then)
-        tilt = math.acos(max(-1.0, min(1.0, float(g @ g_prev))))
+        raw_az, raw_off, tilt = _unconstrained_step(
+            self._dirbuf, self._fbuf, self._gbuf, self._ring_state,
+            np.ascontiguousarray(f_b, np.float64), np.ascontiguousarray(q, np.float64),
+            float(s.gravity_mps2), self.phase_rad, float(psi_dev), bool(s.forward_leads_vertical))
         return self.tracker.step(raw_off, tilt, walking, psi_dev, raw_az)
 
 

@@ -64,8 +64,9 @@ def register(sub) -> None:
     live.add_argument("--blueprint", default="overview", choices=blueprints.NAMES, metavar="NAME",
                       help="layout sent to the viewer at the start")
     live.add_argument("--estimators", action="store_true",
-                      help="when the recording ends, run the replay's estimators on it into the "
-                           "live view (the live .rrd then equals a replay)")
+                      help="the causal hybrid (/map/hybrid_live) while recording; when it ends, "
+                           "the replay's estimators on it into the live view (the live .rrd "
+                           "then equals a replay with live_hybrid.enabled=true)")
     live.add_argument("--config", metavar="FILE.toml", help="stage settings, as for replay")
     live.add_argument("--set", action="append", default=[], metavar="section.key=value",
                       help="stage setting, as for replay; repeatable")

@@ -8,6 +8,7 @@ from navscope.stages.baro import BaroStage
 from navscope.stages.basic import GpsStage, SensorsStage, TruthStage
 from navscope.stages.hybrid import HybridStage
 from navscope.stages.ins_static import InsStaticStage
+from navscope.stages.live_hybrid import LiveHybridStage
 from navscope.stages.pns import PnsStage
 from navscope.stages.pns_metrics import PnsMetricsStage
 from navscope.stages.receiver import ReceiverStage
@@ -18,4 +19,4 @@ from navscope.stages.vehicle import VehicleStage
 # when the receiver reports no fix of its own (a cold start or an early outage)
 ALL = [SensorsStage, GpsStage, TruthStage, BaroStage, SppStage, AttitudeStage,
        AttitudeMetricsStage, ReceiverStage, PnsStage, PnsMetricsStage, AidingStage, HybridStage,
-       VehicleStage, InsStaticStage, AcquisitionStage]
+       VehicleStage, InsStaticStage, LiveHybridStage, AcquisitionStage]

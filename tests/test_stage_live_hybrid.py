@@ -1,0 +1,120 @@
+"""Live hybrid stage (the causal navigator of ``navscope record --estimators``) on a simulated
+300 s ``indoor-walk`` with both GPS outages: the same result on 0.2 s live windows as on one
+block (truth absent from the windows, so the track provably never reads it), error bounds
+against truth, alignment at the first accepted fix, the in-flight magnetometer calibration and
+the WMM reference as events, and bad settings as one line."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from navscope.checks import RrdData
+from navscope.cli import main
+from navscope.errors import UserError
+from navscope.live import LiveSink, LiveView
+from navscope.pipeline import Pipeline
+from navscope.sink import RerunSink
+from navscope.source import load, open_recording
+from navscope.stages.basic import GpsStage, SensorsStage
+from navscope.stages.live_hybrid import LiveHybridStage
+from tests.recordings import LIVE_TOPICS, live_items, live_windows
+from tests.rrd_compare import assert_same_rrd
+
+ONLY_LIVE = ["--set", "live_hybrid.enabled=true"] + [
+    arg for stage in ("spp", "receiver", "attitude", "attitude_metrics", "pns", "pns_metrics",
+                      "baro", "aiding", "hybrid", "acquisition")
+    for arg in ("--set", f"{stage}.enabled=false")]
+
+
+@pytest.fixture(scope="module")
+def mcap(tmp_path_factory):
+    path = tmp_path_factory.mktemp("live_hybrid") / "indoor.mcap"
+    assert main(["simulate", "indoor-walk", "-o", str(path), "--duration", "300",
+                 "--seed", "1"]) == 0
+    return path
+
+
+@pytest.fixture(scope="module")
+def replayed(mcap):
+    rrd = mcap.with_name("replay.rrd")
+    assert main(["replay", str(mcap), "--save", str(rrd), *ONLY_LIVE]) == 0
+    return RrdData(rrd)
+
+
+def _events(data) -> list[tuple[int, str]]:
+    tbl = data.store.reader(index="time", contents="/events").to_arrow_table()
+    times = np.asarray(tbl.column("time").to_numpy(zero_copy_only=False),
+                       "datetime64[ns]").astype(np.int64)
+    return [(int(t), x[0]) for t, x in zip(times, tbl.column("/events:TextLog:text").to_pylist(),
+                                           strict=True) if x]
+
+
+def _m(data, name):
+    return float(data.series(f"/metrics/hybrid_live/{name}").values[-1])
+
+
+def test_live_track_error_bounds_and_alignment(replayed):
+    # thesis: within 10 m of the reference path on one real trial; the replay's batch hybrid
+    # does p95 ≈ 5 m here, the causal one (speed model and magnetometer learnt in flight) less
+    assert _m(replayed, "p95_2d_m") <= 9.0
+    assert _m(replayed, "max_2d_m") <= 12.0
+    assert abs(_m(replayed, "alignment_latency_s")) <= 1.0  # issue #10: ≤ 1 s
+    err = replayed.series("/errors/hybrid_live_2d_m")
+    mode = replayed.series("/hybrid_live/mode").values.ravel()
+    assert {1.0, 2.0} <= set(mode)  # MEMS standalone through the outages, hybrid around them
+    # 5 Hz from the first accepted fix (a cold start: ≈ 30 s) to the end
+    assert np.isfinite(err.values).all() and err.t_ns.size > 5 * 230
+    # the σ the filter reports covers its error most of the time (no NEES here: decimated)
+    sigma = replayed.series("/hybrid_live/sigma_2d_m")
+    np.testing.assert_array_equal(sigma.t_ns, err.t_ns)
+    assert np.mean(err.values.ravel() <= 3.0 * sigma.values.ravel()) >= 0.9
+
+
+def test_streaming_heading_after_the_in_flight_calibration(replayed):
+    events = _events(replayed)
+    texts = [text for _t, text in events]
+    assert any(t.startswith("live_hybrid: reference field WMM at") for t in texts), texts
+    cal = [t for t, text in events if text.startswith("live_hybrid: magnetometer calibrated")]
+    assert len(cal) == 1, texts
+    live = replayed.series("/heading/filter_live")
+    truth = replayed.series("/heading/truth")
+    after = live.t_ns > cal[0] + 20e9  # the heading filter has converged to it
+    ref = np.interp(live.t_ns[after], truth.t_ns,
+                    np.unwrap(np.radians(np.nan_to_num(truth.values.ravel()))))
+    d = np.degrees(np.angle(np.exp(1j * (np.radians(live.values.ravel()[after]) - ref))))
+    assert np.percentile(np.abs(d), 95) <= 5.0
+
+
+def test_live_windows_give_the_one_block_result_without_truth(tmp_path, mcap, replayed):
+    block = load(open_recording(mcap), topics=LIVE_TOPICS)
+    stages = [SensorsStage, GpsStage, LiveHybridStage]
+    overrides = {"live_hybrid": {"enabled": True}}
+    batch = RerunSink("w")
+    batch.save(tmp_path / "batch.rrd")
+    Pipeline(stages, overrides).run([block], batch)
+    batch.close()
+    sink = LiveSink("w")
+    sink.save(tmp_path / "live.rrd")
+    view = LiveView(sink, estimators=True)
+    view.pipeline.run(view.blocks(live_windows(live_items(block))), sink)
+    sink.close()
+    assert [s.name for s in view.pipeline.stages] == ["sensors", "gps", "live_hybrid"]
+    assert_same_rrd(tmp_path / "live.rrd", tmp_path / "batch.rrd", rtol=0, atol=0)
+    # the replay that also had /truth/state (scored) logged the same track; not bit for bit: its
+    # ENU origin is the first truth position, here the first fix (the fixes' local N/E differ)
+    live = RrdData(tmp_path / "live.rrd")
+    a, b = live.series("/map/hybrid_live"), replayed.series("/map/hybrid_live")
+    np.testing.assert_array_equal(a.t_ns, b.t_ns)
+    np.testing.assert_allclose(a.values, b.values, rtol=0, atol=1e-7)  # deg: 1 cm
+    a, b = live.series("/hybrid_live/sigma_2d_m"), replayed.series("/hybrid_live/sigma_2d_m")
+    np.testing.assert_allclose(a.values, b.values, rtol=1e-6)
+
+
+@pytest.mark.parametrize("key, value, message", [
+    ("rate_hz", 0, "live_hybrid.rate_hz must be positive"),
+    ("log_rate_hz", -1, "live_hybrid.log_rate_hz must be positive"),
+])
+def test_bad_settings_are_one_line(key, value, message):
+    with pytest.raises(UserError, match=message):
+        Pipeline([LiveHybridStage], {"live_hybrid": {"enabled": True, key: value}})
