@@ -116,3 +116,29 @@ class MetricSink:
         if name.startswith("_"):
             raise AttributeError(name)
         return lambda *args, **kwargs: None
+
+
+REAL_WALK = Path(__file__).resolve().parents[2] / "shared/data/rtklibexplorer-gnss-imu/walk_0827"
+
+
+def real_walk_outage(workdir: Path):
+    """walk_0827 imported into ``workdir`` (once) with the issue-10 outage: 60 s of ``/gps`` cut
+    in the middle of its fixes; NAV-PVT carries no HDOP, so ``/gps/quality`` (NaN HDOP, which
+    the PNS reliability mask treats as bad) is dropped too and both stages use the fix's own
+    covariance. Returns (mcap, drops, outage start s, end s, first fix s from the recording
+    start), or None without ``../shared``."""
+    import numpy as np
+
+    from navscope.cli import main as cli
+    from navscope.source import load, open_recording
+
+    if not REAL_WALK.is_dir():
+        return None
+    mcap = Path(workdir) / "walk_0827.mcap"
+    if not mcap.exists():
+        cli(["import", str(REAL_WALK), "-o", str(mcap)])
+    rec = load(open_recording(mcap))  # all topics: the drop windows count from its start
+    tf = (np.asarray(rec.columns["/gps/fix"]["stamp_ns"], np.int64) - rec.start_ns) / 1e9
+    mid = 0.5 * (tf[0] + tf[-1])
+    t0, t1 = round(mid - 30.0), round(mid + 30.0)
+    return mcap, [f"/gps/**@{t0}:{t1}", "/gps/quality"], t0, t1, float(tf[0])

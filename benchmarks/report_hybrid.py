@@ -30,7 +30,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchlib import MetricSink  # noqa: E402
+from benchlib import REAL_WALK, MetricSink, real_walk_outage  # noqa: E402
 
 from navscope import config, stages  # noqa: E402
 from navscope.cli import main as cli  # noqa: E402
@@ -41,7 +41,6 @@ from navscope.stages.hybrid import HybridStage, HybridStageSettings  # noqa: E40
 
 FAST = ["spp.enabled=false", "receiver.enabled=false", "attitude.peers=false",
         "attitude.single_gyro=false", "baro.enabled=false", "aiding.enabled=false"]
-REAL_WALK = Path(__file__).resolve().parents[2] / "shared/data/rtklibexplorer-gnss-imu/walk_0827"
 STREAMS = {"gps": "AGPS-like /gps", "gps2": "HSGPS-like /gps2"}
 TARGETS = {"gps": (5.0, 10.0), "gps2": (8.0, 15.0)}  # p95, max (m)
 ABLATION = [("all rules (default)", {}),
@@ -174,27 +173,20 @@ def _errors_2d(block, t_ns, north, east):
 
 
 def section_real(workdir: Path):
-    if not REAL_WALK.is_dir():
+    real = real_walk_outage(workdir)
+    if real is None:
         print(f"\n## real walk_0827: skipped ({REAL_WALK} not present)")
         return
-    mcap = workdir / "walk_0827.mcap"
-    if not mcap.exists():
-        cli(["import", str(REAL_WALK), "-o", str(mcap)])
+    mcap, drops, t0, t1, first = real
     rec = load(open_recording(mcap))
-    tf = (np.asarray(rec.columns["/gps/fix"]["stamp_ns"], np.int64) - rec.start_ns) / 1e9
-    mid = 0.5 * (tf[0] + tf[-1])
-    t0, t1 = round(mid - 30.0), round(mid + 30.0)
-    # NAV-PVT carries no HDOP: /gps/quality has NaN HDOP, which the PNS stage's reliability mask
-    # treats as bad (no PNS calibration, hence no hybrid); the quality topic is dropped so both
-    # stages use the fix's own covariance (the hybrid skips a NaN HDOP either way).
-    drops = [f"/gps/**@{t0}:{t1}", "/gps/quality"]
+    tf = np.asarray(rec.columns["/gps/fix"]["stamp_ns"], np.int64) / 1e9
     print(f"\n## real walk_0827 ({tf[-1] - tf[0]:.0f} s of NAV-PVT fixes at "
           f"{1 / np.median(np.diff(tf)):.0f} Hz, RTK reference /truth/state), outage "
           f"{t0}–{t1} s")
     # the PNS stage's automatic mode detects device moves on this walk and switches to its
     # unconstrained walking direction; the constrained mode (a PNS setting) is shown too
     for sets in ((), ("pns.mode=constrained",)):
-        real_run(mcap, drops, sets, t0, t1, tf[0])
+        real_run(mcap, drops, sets, t0, t1, first)
 
 
 def real_run(mcap, drops, sets, t0, t1, first):

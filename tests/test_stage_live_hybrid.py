@@ -111,10 +111,15 @@ def test_live_windows_give_the_one_block_result_without_truth(tmp_path, mcap, re
     np.testing.assert_allclose(a.values, b.values, rtol=1e-6)
 
 
-@pytest.mark.parametrize("key, value, message", [
-    ("rate_hz", 0, "live_hybrid.rate_hz must be positive"),
-    ("log_rate_hz", -1, "live_hybrid.log_rate_hz must be positive"),
+@pytest.mark.parametrize("section, key, value, message", [
+    ("live_hybrid", "rate_hz", 0, "live_hybrid.rate_hz must be positive"),
+    ("live_hybrid", "log_rate_hz", -1, "live_hybrid.log_rate_hz must be positive"),
+    ("pns", "mode", "sideways", "pns.mode must be one of auto, constrained, unconstrained"),
+    ("hybrid", "gps", "gps3", "hybrid.gps must be gps or gps2"),
 ])
-def test_bad_settings_are_one_line(key, value, message):
-    with pytest.raises(UserError, match=message):
-        Pipeline([LiveHybridStage], {"live_hybrid": {"enabled": True, key: value}})
+def test_bad_settings_are_one_line(section, key, value, message):
+    overrides = {"live_hybrid": {"enabled": True}}
+    overrides.setdefault(section, {})[key] = value
+    with pytest.raises(UserError, match=message) as err:
+        Pipeline([LiveHybridStage], overrides)
+    assert "\n" not in str(err.value)

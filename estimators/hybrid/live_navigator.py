@@ -68,6 +68,10 @@ class LiveNavigatorSettings:
     pns: dr.PnsSettings = field(default_factory=dr.PnsSettings)
     coefficients: tuple = (0.0, 0.0, 0.0)
     sigma_offset_unknown_rad: float = math.pi
+    walking_gap_fill_s: float = 0.6
+    """Standing shorter than this (s) stays walking: the causal half of the replay's gap filling
+    (:func:`estimators.pedestrian.steps.detect_walking`), so that a variance dipping under its
+    threshold between steps neither stops the speed model nor rejects the fixes of a walker."""
     walking_mode: str = "auto"
     """``constrained``: device heading + the offset state; ``unconstrained``: the PNS's
     acceleration-derived direction (:class:`estimators.pedestrian.dead_reckoning.
@@ -119,6 +123,7 @@ class LiveNavigator:
         self.s = s
         self.hybrid = replace(s.hybrid, sigma_init_offset_rad=s.sigma_offset_unknown_rad)
         self._next_heading_s = -math.inf
+        self._walked_s = -math.inf  # last sample the PNS called walking (s)
         if s.walking_mode not in WALKING_MODES:
             raise ValueError(f"walking_mode must be one of {WALKING_MODES}, "
                              f"got {s.walking_mode!r}")
@@ -169,10 +174,13 @@ class LiveNavigator:
             psi_p = p.walking_azimuth_rad
         f = np.array([p.mean_mps2, p.step_freq_hz, p.std_mps2])
         f = np.where(np.isfinite(f), f, 0.0)
+        if p.walking:
+            self._walked_s = float(t_s)
+        walking = float(t_s) - self._walked_s < self.s.walking_gap_fill_s
         if self._last is not None:
             t0, f0, w0, psi0, i0 = self._last
             self._buf.append((float(t_s) - t0, f0, w0, psi0, i0))
-        self._last = (float(t_s), f, bool(p.walking), psi_p,
+        self._last = (float(t_s), f, walking, psi_p,
                       bool(out.flags.interference_detected))
         if not math.isfinite(self._step_t0):
             self._step_t0 = float(t_s)

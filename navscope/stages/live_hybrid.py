@@ -37,9 +37,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import pymap3d
 
+from estimators import frames as fr
 from estimators.attitude import filter as af
+from estimators.attitude.leveling import initial_attitude_quat
 from estimators.earth import normal_gravity_mps2
-from estimators.hybrid.live_navigator import LiveNavigator, LiveNavigatorSettings
+from estimators.hybrid.live_navigator import (
+    WALKING_MODES,
+    LiveNavigator,
+    LiveNavigatorSettings,
+)
 from estimators.pedestrian import dead_reckoning as dr
 from navscope.pipeline import Block, require
 from navscope.stages.attitude import (
@@ -77,6 +83,18 @@ class LiveHybridSettings:
                "every this many s of data until it succeeds or attitude.calibration_max_s ends"})
 
 
+SYNTHETIC_FIELD_NED_T = 50e-6 * np.array([math.cos(math.radians(60.0)), 0.0,
+                                          math.sin(math.radians(60.0))])
+
+
+def _synthetic_field(accel_frd_mps2) -> np.ndarray:
+    """No magnetometer: a field consistent with heading 0 at the levelled attitude, for the
+    filter's initialisation only (as the attitude stage's): the heading is then relative to the
+    start, and the EKF's offset state, σ π at alignment, turns it to the GPS course."""
+    q = initial_attitude_quat(accel_frd_mps2)
+    return fr.quat_rotate(fr.quat_conjugate(q), SYNTHETIC_FIELD_NED_T)
+
+
 class LiveHybridStage:
     """Causal GPS/PNS hybrid on the live windows (module doc): ``/map/hybrid_live``."""
 
@@ -94,6 +112,10 @@ class LiveHybridStage:
         self.hybrid_settings = hybrid or HybridStageSettings()
         self.pns_settings = pns or PnsStageSettings()
         self.attitude_settings = attitude or AttitudeSettings()
+        require(self.pns_settings.mode in WALKING_MODES,
+                f"pns.mode must be one of {', '.join(WALKING_MODES)}, "
+                f"got {self.pns_settings.mode!r}")
+        self._filter_settings = HybridStage(self.hybrid_settings).filter_settings()  # checked
         self._ref = Reference()
         self._hist: list | None = []  # navigator inputs (t s, gyro, accel, mag) for calibration
         self._cal_next_s = self.attitude_settings.calibration_min_s
@@ -147,7 +169,7 @@ class LiveHybridStage:
         prior = load_prior(p.prior)
         coef = tuple(map(float, prior.mean)) if prior is not None else (0.0, 0.0, 0.0)
         nav = LiveNavigatorSettings(
-            attitude=af.Settings(), hybrid=HybridStage(self.hybrid_settings).filter_settings(),
+            attitude=af.Settings(), hybrid=self._filter_settings,
             pns=dr.PnsSettings(window_s=p.window_s,
                                walking_variance_min_m2ps4=p.walking_variance_min_m2ps4),
             coefficients=coef, walking_mode=p.mode)
@@ -192,7 +214,10 @@ class LiveHybridStage:
                 j += 1
             m = g[0, 1:] if k == 1 else g[:, 1:].mean(axis=0)
             t_s = t_rel_ns / 1e9
-            self.nav.imu(t_s, m[0:3], m[3:6], m[6:9])
+            mag = m[6:9]
+            if not self.nav.att.initialised and not np.isfinite(mag).all():
+                mag = _synthetic_field(m[3:6])
+            self.nav.imu(t_s, m[0:3], m[3:6], mag)
             if self._hist is not None:
                 self._hist.append((t_s, m[0:3], m[3:6], m[6:9]))
                 if t_s >= self._cal_next_s and (np.isfinite(self._ref.total_T)
