@@ -121,6 +121,20 @@ class MetricSink:
 REAL_WALK = Path(__file__).resolve().parents[2] / "shared/data/rtklibexplorer-gnss-imu/walk_0827"
 
 
+def quiet_cli(args: list[str]) -> None:
+    """``navscope ARGS`` with its stdout (import and simulation tables) kept out of a report;
+    a failure still raises."""
+    import contextlib
+    import io
+
+    from navscope.cli import main as cli
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        rc = cli(args)
+    if rc:
+        raise RuntimeError(f"navscope {' '.join(args)} failed (exit {rc})")
+
+
 def real_walk_outage(workdir: Path):
     """walk_0827 imported into ``workdir`` (once) with the issue-10 outage: 60 s of ``/gps`` cut
     in the middle of its fixes; NAV-PVT carries no HDOP, so ``/gps/quality`` (NaN HDOP, which
@@ -129,14 +143,13 @@ def real_walk_outage(workdir: Path):
     start), or None without ``../shared``."""
     import numpy as np
 
-    from navscope.cli import main as cli
     from navscope.source import load, open_recording
 
     if not REAL_WALK.is_dir():
         return None
     mcap = Path(workdir) / "walk_0827.mcap"
     if not mcap.exists():
-        cli(["import", str(REAL_WALK), "-o", str(mcap)])
+        quiet_cli(["import", str(REAL_WALK), "-o", str(mcap)])
     rec = load(open_recording(mcap))  # all topics: the drop windows count from its start
     tf = (np.asarray(rec.columns["/gps/fix"]["stamp_ns"], np.int64) - rec.start_ns) / 1e9
     mid = 0.5 * (tf[0] + tf[-1])

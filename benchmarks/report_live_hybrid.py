@@ -28,10 +28,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchlib import REAL_WALK, MetricSink, real_walk_outage  # noqa: E402
+from benchlib import REAL_WALK, MetricSink, quiet_cli, real_walk_outage  # noqa: E402
 
 from navscope import config, stages  # noqa: E402
-from navscope.cli import main as cli  # noqa: E402
 from navscope.pipeline import Pipeline  # noqa: E402
 from navscope.source import Drop, load, open_recording  # noqa: E402
 
@@ -98,7 +97,7 @@ def section_sims(work: Path, scenarios, seeds):
         for seed in seeds:
             mcap = work / f"{scenario}_{seed}.mcap"
             if not mcap.exists():
-                cli(["simulate", scenario, "-o", str(mcap), "--seed", str(seed)])
+                quiet_cli(["simulate", scenario, "-o", str(mcap), "--seed", str(seed)])
             sink, us, _ = run(mcap)
             m = sink.metrics
             row = [m.get(f"/metrics/hybrid_live/{k}", np.nan) for k in ("p95_2d_m", "max_2d_m")]
