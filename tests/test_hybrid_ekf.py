@@ -210,3 +210,18 @@ def test_streaming_steps_equal_the_batch_run(model):
     assert [r.mode for r in res.epochs] == [r.mode for r in recs]
     assert not res.epochs[50].decision.accepted
     assert res.heading_index.size > 50  # the heading aiding ran (clean field before 100 s)
+
+
+@pytest.mark.parametrize("model", ["white", "gauss_markov"])
+def test_reported_accuracy_floor(model):
+    """A centimetre (RTK) fix is weighted as one at ``min_fix_sigma_m`` per axis, its shape kept;
+    a metre-level fix is used as reported."""
+    s = HybridSettings(gps_error_model=model, min_fix_sigma_m=0.3)
+    ekf = PedestrianHybridEkf(s, [0.0, 0.0], np.array([0.0, 0.7, 0.0]))
+    scale = s.gps_white_fraction ** 2 * s.r_scale if model == "gauss_markov" else s.r_scale
+    rtk = np.array([[1.0e-4, 0.5e-4], [0.5e-4, 3.0e-4]])  # m²: σ ≈ 1.4 cm
+    _z, _h, r = ekf.position_model(GpsEpoch(0, np.array([1.0, 2.0]), rtk))
+    np.testing.assert_allclose(r / scale, rtk * 0.09 / 2.0e-4)  # ½·trace → 0.3²
+    metre = np.diag([4.0, 9.0])
+    _z, _h, r = ekf.position_model(GpsEpoch(0, np.array([1.0, 2.0]), metre))
+    np.testing.assert_allclose(r / scale, metre)

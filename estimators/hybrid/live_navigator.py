@@ -54,6 +54,7 @@ MAX_SHIFT_S = 2.0
 """A late fix is moved along its velocity by at most this much (s); older ones are used as is."""
 WALKING_MODES = ("auto", "constrained", "unconstrained")
 I_OFFSET = 4  # the offset's index in the EKF's error state (loose_ped_ekf module doc)
+I_COEF = slice(5, 8)  # the coefficients' (δA, δB, δC)
 OUTAGE_S = 2.5
 """No accepted fix for this long (s): the mode is MEMS standalone."""
 
@@ -67,6 +68,10 @@ class LiveNavigatorSettings:
     hybrid: HybridSettings = field(default_factory=HybridSettings)
     pns: dr.PnsSettings = field(default_factory=dr.PnsSettings)
     coefficients: tuple = (0.0, 0.0, 0.0)
+    coefficient_cov: tuple | None = None
+    """Covariance (3×3, row-major) of the prior coefficients, e.g. the stored walker-population
+    prior's: the EKF's initial coefficient block (None: ``hybrid.sigma_init_coef``, which suits
+    coefficients already calibrated on the walk, as the replay's are)."""
     sigma_offset_unknown_rad: float = math.pi
     walking_gap_fill_s: float = 0.6
     """Standing shorter than this (s) stays walking: the causal half of the replay's gap filling
@@ -215,6 +220,8 @@ class LiveNavigator:
                    else self.hybrid.sigma0_pos_m)
             self.ekf = PedestrianHybridEkf(self.hybrid, ep.pos_ne_m,
                                            np.asarray(self.s.coefficients, float), sig)
+            if self.s.coefficient_cov is not None:
+                self.ekf.P[I_COEF, I_COEF] = np.reshape(self.s.coefficient_cov, (3, 3))
         rec = self.ekf.gps_epoch(ep, t_now, f, walking, psi_p, 0.0)
         self.records.append(rec)
         if rec.decision.accepted:

@@ -53,6 +53,10 @@ standalone (no accepted fix), 2 hybrid (accepted fix while walking).
   ``gps_white_fraction·σ_v`` (course: ``/|v|``, plus ``sigma_course_extra_rad``). ``û, ŵ``
   are full states (not reset by the closed loop); without fixes they decay to 0 and their
   variance returns to 1, so the first fixes after an outage carry the full correlated error.
+* a floor on the reported fix accuracy, ``min_fix_sigma_m`` (per axis, √(½·trace C)): the
+  walker's position within a stride (body sway, the smooth model speed) is not modelled below
+  it, so centimetre (RTK) fixes failed the NIS gate between strides (walk_0827's NAV-PVT, 1.4 cm:
+  120 of 283 fixes rejected by the live hybrid); sub-metre receivers are not affected;
 * the course extra σ (walking direction vs GPS velocity: body sway, the 2 s heading window)
   is 15° in the stage (thesis: unspecified).
 """
@@ -309,6 +313,7 @@ class HybridSettings:
     sigma_init_offset_rad: float = math.radians(5.0)
     sigma_init_coef: tuple = (0.02, 0.02, 0.02)
     sigma0_pos_m: float = 3.0
+    min_fix_sigma_m: float = 0.3
     r_scale: float = 1.0
     sigma_speed_mps: float = 0.2
     course_min_speed_mps: float = 0.6
@@ -512,6 +517,9 @@ class PedestrianHybridEkf:
         if not np.isfinite(cov).all() or cov[0, 0] <= 0:
             sig = s.sigma0_pos_m * (ep.hdop if np.isfinite(ep.hdop) else 1.0)
             cov = np.eye(2) * sig**2
+        floor = s.min_fix_sigma_m ** 2
+        if 0.5 * (cov[0, 0] + cov[1, 1]) < floor:  # an RTK-grade fix: scaled up to the floor
+            cov = cov * (floor / max(0.5 * (cov[0, 0] + cov[1, 1]), 1e-12))
         H = np.zeros((2, self.n))
         H[0, 0] = H[1, 1] = 1.0
         innov = ep.pos_ne_m - self.pos

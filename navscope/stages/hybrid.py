@@ -111,6 +111,9 @@ class HybridStageSettings:
         "doc": "speed-coefficient random-walk driving noise (per s)"})
     sigma0_pos_m: float = field(default=3.0, metadata={
         "doc": "fix σ per axis at HDOP 1 when the fix has no covariance (m)"})
+    min_fix_sigma_m: float = field(default=0.3, metadata={
+        "doc": "floor of the reported fix σ per axis (m): the walker's position within a "
+               "stride is not modelled below it (RTK-grade fixes)"})
     r_scale: float = field(default=1.0, metadata={
         "doc": "scale of the white part of the position measurement covariance (the white "
                "model's earlier tuning for correlated fix errors was 2)"})
@@ -252,7 +255,8 @@ class HybridStage:
                              coefficients=s.rule_coefficients, coef_jump_mps=s.coef_jump_mps)
         return HybridSettings(q_pos_m2ps=s.q_pos_m2ps, q_bias_rate_clean=s.q_bias_rate_clean,
                               q_bias_rate_interference=s.q_bias_rate_interference,
-                              q_coef=s.q_coef, sigma0_pos_m=s.sigma0_pos_m, r_scale=s.r_scale,
+                              q_coef=s.q_coef, sigma0_pos_m=s.sigma0_pos_m,
+                              min_fix_sigma_m=s.min_fix_sigma_m, r_scale=s.r_scale,
                               sigma_speed_mps=s.sigma_speed_mps,
                               sigma_heading_rad=math.radians(s.sigma_heading_deg),
                               sigma_init_pos_m=s.sigma_init_pos_m,

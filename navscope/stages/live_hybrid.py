@@ -168,11 +168,12 @@ class LiveHybridStage:
         p = self.pns_settings
         prior = load_prior(p.prior)
         coef = tuple(map(float, prior.mean)) if prior is not None else (0.0, 0.0, 0.0)
+        cov = tuple(np.ravel(prior.cov).astype(float)) if prior is not None else None
         nav = LiveNavigatorSettings(
             attitude=af.Settings(), hybrid=self._filter_settings,
             pns=dr.PnsSettings(window_s=p.window_s,
                                walking_variance_min_m2ps4=p.walking_variance_min_m2ps4),
-            coefficients=coef, walking_mode=p.mode)
+            coefficients=coef, coefficient_cov=cov, walking_mode=p.mode)
         self.nav = LiveNavigator(nav, self._rate_hz(), self._t_first_ns)
 
     def _set_reference(self) -> None:
