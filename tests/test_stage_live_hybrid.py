@@ -123,3 +123,23 @@ def test_bad_settings_are_one_line(section, key, value, message):
     with pytest.raises(UserError, match=message) as err:
         Pipeline([LiveHybridStage], overrides)
     assert "\n" not in str(err.value)
+
+
+def test_field_slower_than_the_imu_gives_the_one_block_result(tmp_path, mcap):
+    """An MTi at a higher IMU rate than its field rate (1 kHz / 100 Hz live): each sample takes
+    the newest field sample, so the windows still give exactly the one-block result."""
+    block = load(open_recording(mcap), topics=LIVE_TOPICS)
+    block.columns["/imu/mag"] = {k: v[::7] for k, v in block.columns["/imu/mag"].items()}
+    overrides = {"live_hybrid": {"enabled": True}}
+    sinks = {}
+    for name in ("one", "windows"):
+        sinks[name] = RerunSink("f")
+        sinks[name].save(tmp_path / f"{name}.rrd")
+    Pipeline([SensorsStage, GpsStage, LiveHybridStage], overrides).run([block], sinks["one"])
+    view = LiveView(sinks["windows"], overrides, estimators=True)
+    view.pipeline.run(view.blocks(live_windows(live_items(block))), sinks["windows"])
+    for sink in sinks.values():
+        sink.close()
+    one = RrdData(tmp_path / "one.rrd")
+    assert one.series("/world/hybrid_live").t_ns.size > 1000
+    assert_same_rrd(tmp_path / "windows.rrd", tmp_path / "one.rrd", rtol=0, atol=0)

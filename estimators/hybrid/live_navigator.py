@@ -82,9 +82,9 @@ class LiveNavigatorSettings:
     acceleration-derived direction (:class:`estimators.pedestrian.dead_reckoning.
     OffsetTracker`); ``auto``: constrained, the offset σ reset to ``sigma_offset_unknown_rad``
     at the first accepted fix after a device move the PNS detects, so that the next GPS
-    courses learn the new offset
-    (on the simulated pocket walks the causal tracker's direction scatters 5× more than the
-    device heading: 72° vs 14° RMS, while the replay's centred one works)."""
+    courses learn the new offset. Not the tracker: on the simulated pocket walks its causal
+    direction scatters 5× more than the device heading (72° vs 14° RMS; the replay's centred
+    one works)."""
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,8 @@ one block, with the same result as on the live windows:
   sample (a fix reaches the recorder after the IMU samples of its instant); the rest waits for
   the next window, or for :meth:`finish`;
 * the IMU is averaged over groups of ``k`` samples to at most ``rate_hz`` (``k`` from the first
-  64 sample intervals), the group phase carrying over from one window to the next;
+  64 sample intervals), the group phase carrying over from one window to the next; each sample
+  takes the newest ``/imu/mag`` field at or before it (at most 0.1 s old);
 * the attitude filter starts at the first samples with the field learnt from them and takes the
   WMM field (and normal gravity) of the first fix from that fix on;
 * the magnetometer calibration of the attitude stage (calibration turn at the start) is tried on
@@ -62,6 +63,8 @@ from navscope.stages.hybrid import HybridStage, HybridStageSettings, gps_epochs
 from navscope.stages.pns import PnsStageSettings, load_prior
 
 RATE_SAMPLES = 64  # sample intervals that fix the IMU decimation
+NO_MAG = "no magnetometer"  # calibrate_mag's note without a field: not retried
+MAG_MAX_AGE_S = 0.1  # an IMU sample takes the newest field sample up to this old
 
 
 @dataclass
@@ -123,6 +126,7 @@ class LiveHybridStage:
         self._notes: list[tuple[int, str, str]] = []
         self.nav: LiveNavigator | None = None
         self._raw: list[np.ndarray] = []  # pending IMU rows: ns from the first, gyro, accel, mag
+        self._mag: list[np.ndarray] = []  # pending field rows: ns from the first IMU sample, T
         self._fixes: list = []  # pending (t_ns, GpsEpoch)
         self._first_fix = None  # (lat, lon, h, t_ns)
         self._t_first_ns: int | None = None
@@ -140,13 +144,18 @@ class LiveHybridStage:
     def _take(self, block: Block) -> None:
         imu = block.columns.get("/imu")
         if imu is not None and len(imu["stamp_ns"]):
-            t_ns, _t_s, gyro, accel, mag = imu_frd(block)
+            t_ns, _t_s, gyro, accel, _mag = imu_frd(block)
             if self._t_first_ns is None:
                 self._t_first_ns = int(t_ns[0])
             # ns from the first sample: exact in float64 (absolute ns would round to 256 ns)
-            rows = np.column_stack([(t_ns - self._t_first_ns).astype(float), gyro, accel, mag])
+            nan = np.full((len(t_ns), 3), np.nan)  # the field: _fill_field, at processing
+            rows = np.column_stack([(t_ns - self._t_first_ns).astype(float), gyro, accel, nan])
             self._raw.append(rows)
             self._newest_ns = max(self._newest_ns, int(t_ns[-1]))
+        mag = block.columns.get("/imu/mag")
+        if mag is not None and len(mag["stamp_ns"]) and self._t_first_ns is not None:
+            t = (np.asarray(mag["stamp_ns"], np.int64) - self._t_first_ns).astype(float)
+            self._mag.append(np.column_stack([t, fr.flu_to_frd(mag["field_T"])]))
         if self._first_fix is None:
             pos = first_fix(block)
             if pos is not None:
@@ -204,6 +213,7 @@ class LiveHybridStage:
         n_ready = int(np.searchsorted(raw[:, 0], horizon_ns - t0, side="right"))
         n_groups = n_ready // k if horizon_ns < math.inf else -(-n_ready // k)
         used = min(n_groups * k, raw.shape[0])
+        self._fill_field(raw[:used])
         groups = [raw[i:i + k] for i in range(0, used, k)]
         self._raw = [raw[used:]] if used < raw.shape[0] else []
         fixes = sorted(self._fixes, key=lambda x: x[0])
@@ -230,6 +240,21 @@ class LiveHybridStage:
             j = len(fixes)
         self._fixes = fixes[j:]
 
+    def _fill_field(self, rows: np.ndarray) -> None:
+        """The field at each IMU row: the newest ``/imu/mag`` sample at or before it, at most
+        ``MAG_MAX_AGE_S`` old (the same in one block as on windows, whatever the two rates;
+        the MTi's field at the IMU's own stamps is taken as is)."""
+        if not len(rows):
+            return
+        mags = np.concatenate(self._mag) if self._mag else np.zeros((0, 4))
+        if len(mags) > 1 and np.any(np.diff(mags[:, 0]) < 0):
+            mags = mags[np.argsort(mags[:, 0], kind="stable")]
+        j = np.searchsorted(mags[:, 0], rows[:, 0], side="right") - 1
+        ok = (j >= 0) & (rows[:, 0] - mags[np.maximum(j, 0), 0] <= MAG_MAX_AGE_S * 1e9)
+        rows[ok, 7:10] = mags[j[ok], 1:4]
+        keep = max(int(j[-1]), 0) if j.size else 0  # the newest used stays for the next rows
+        self._mag = [mags[keep:]] if len(mags) else []
+
     def _fix(self, ep) -> None:
         if not np.isfinite(self._ref.total_T) and self._first_fix is not None and \
                 ep.t_ns >= self._first_fix[3]:
@@ -255,7 +280,7 @@ class LiveHybridStage:
                                          total, dip)
             self._notes.append((t_ns, f"live_hybrid: {cal.note}, used from {t_s:.0f} s", "INFO"))
             self._hist = None
-        elif t_s >= a.calibration_max_s or not a.calibrate_mag:
+        elif t_s >= a.calibration_max_s or not a.calibrate_mag or cal.note == NO_MAG:
             self._notes.append((t_ns, "live_hybrid: magnetometer not calibrated"
                                 + (f" ({cal.note})" if cal is not None else ""), "WARN"))
             self._hist = None
