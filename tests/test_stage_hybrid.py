@@ -53,6 +53,12 @@ def test_hybrid_error_bounds_consistency_and_rejections(indoor):
     assert _m(indoor, "good_fix_rejection_rate") <= 0.2
     # the hybrid beats the raw fixes and the PNS alone on the same run
     assert _m(indoor, "p95_2d_m") < _m(indoor, "gps_p95_2d_m")
+    # the two-filter smoother beats the forward (real-time) filter overall (not at every
+    # instant: where both runs lean the same way it cannot), its σ still consistent
+    assert _m(indoor, "p95_2d_m") < _m(indoor, "forward_p95_2d_m")
+    assert _m(indoor, "forward_p95_2d_m") <= 8.0 and _m(indoor, "forward_max_2d_m") <= 12.0
+    assert _m(indoor, "smoothed_nees_in_bounds_fraction") >= 0.9
+    assert len(indoor.series("/world/hybrid_forward").t_ns) > 2500
     assert _m(indoor, "max_2d_m") < _m(indoor, "pns_max_2d_m") + 2.0
 
 

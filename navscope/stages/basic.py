@@ -13,7 +13,8 @@ from navscope.series import break_wraps, course_deg
 
 COLORS = {"gps": (230, 80, 60), "gps2": (240, 170, 40), "truth": (40, 200, 90),
           "spp": (90, 140, 250), "pns": (200, 90, 220), "pns_constrained": (150, 150, 150),
-          "hybrid": (30, 200, 220), "ins": (250, 250, 120), "loose": (120, 200, 250),
+          "hybrid": (30, 200, 220),
+          "hybrid_forward": (20, 120, 140), "ins": (250, 250, 120), "loose": (120, 200, 250),
           "tight": (250, 120, 200), "hybrid_live": (255, 200, 0)}
 
 

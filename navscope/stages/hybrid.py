@@ -24,6 +24,13 @@ rule (``rule_accuracy``). The heading-bias rate noise during interference
 ≈ 0.2°/s from biased urban courses and was integrated through the outages (indoor-walk seed 3:
 43–46 m p95 with either error model, 14 m with 1e-9).
 
+Replay smoothing (``smoother``, on by default; :mod:`estimators.hybrid.smoother`): the filter also
+runs backward over the reversed recording and the two tracks are combined by their covariances,
+so that an outage is bridged from both ends. ``/map/hybrid`` is then the combined track and
+``/map/hybrid_forward``, ``/world/hybrid_forward`` the forward (real-time) one; fix decisions,
+modes, innovations, states and the NEES figures are the forward filter's. The live view's causal
+navigator is the ``live_hybrid`` stage.
+
 Outputs: ``/map/hybrid`` and ``/world/hybrid`` (+ ``/trail``) at ``log_rate_hz`` over the whole
 walk; ``/hybrid/fix_accepted`` (1/0 per GPS epoch), ``/map/gps_rejected`` (GeoPoints of the
 rejected fixes), ``/hybrid/mode`` (0 GPS, 1 MEMS standalone, 2 hybrid per epoch), ``/events``
@@ -35,11 +42,13 @@ speed_mps, course_deg, heading_deg}``, ``/hybrid/nis``, ``/hybrid/sigma_2d_m``.
 With ``/truth/state`` (scoring only): ``/errors/hybrid_2d_m``, ``/errors/gps_2d_m`` (every valid
 fix of the stream), and static ``/metrics/hybrid/{p95_2d_m, max_2d_m, rms_2d_m, path_p95_m,
 path_max_m, pns_p95_2d_m, pns_max_2d_m, gps_p95_2d_m, gps_max_2d_m, nees_in_bounds_fraction,
-nees_mean, outlier_rejection_recall, good_fix_rejection_rate, outliers, fixes}``: ``path_*`` is
-the distance of each hybrid position to the reference path (the nearest truth position at any
-time — the thesis's "within X m of the reference" figure; exact, with the k-d tree queried only
-for the points that can reach the percentile), ``pns_*`` the PNS-only track of the
-same run, ``gps_*`` the GPS-only fixes. The simulator's outlier flags are not recorded, so an
+nees_mean, outlier_rejection_recall, good_fix_rejection_rate, outliers, fixes}`` (with the
+smoother also ``forward_{p95,max}_2d_m`` and ``smoothed_nees_in_bounds_fraction``, the combined
+track's NEES at the sample before each epoch, where the forward filter has not used the fix):
+``path_*`` is the distance of each hybrid position to the reference path (the nearest truth
+position at any time — the thesis's "within X m of the reference" figure; exact, with the k-d
+tree queried only for the points that can reach the percentile), ``pns_*`` the PNS-only track of
+the same run, ``gps_*`` the GPS-only fixes. The simulator's outlier flags are not recorded, so an
 **outlier** for scoring is a fix whose 2-D error against truth exceeds ``outlier_error_m`` (15
 m); recall = rejected outliers / outliers, good-fix rejection rate = rejected good fixes / good
 fixes. NEES: position (2 dof) at each epoch, in bounds when inside the two-sided 95 % χ²
@@ -63,6 +72,7 @@ from estimators.hybrid.loose_ped_ekf import (
     HybridSettings,
     run_hybrid,
 )
+from estimators.hybrid.smoother import smooth
 from navscope.pipeline import Block, require
 from navscope.stages.basic import COLORS, origin_of, to_enu
 
@@ -74,6 +84,10 @@ class HybridStageSettings:
     enabled: bool = field(default=True, metadata={"doc": "run the pedestrian GPS/PNS hybrid"})
     gps: str = field(default="gps", metadata={
         "doc": "GPS stream used: `gps` (/gps/..., primary) or `gps2` (/gps2/...)"})
+    smoother: bool = field(default=True, metadata={
+        "doc": "replay: also run the filter backward over the reversed recording and combine "
+               "the two by their covariances (two-filter smoother): /map/hybrid is the combined "
+               "track, /map/hybrid_forward the forward (real-time) one"})
     rule_hdop: bool = field(default=True, metadata={"doc": "reject fixes with HDOP >= hdop_max"})
     hdop_max: float = field(default=2.5, metadata={"doc": "HDOP threshold of rule_hdop"})
     rule_accuracy: bool = field(default=False, metadata={
@@ -305,26 +319,26 @@ class HybridStage:
         inp, t_ns = self.inputs(block)
         epochs = gps_epochs(block, f"/{s.gps}")
         pos0 = np.asarray(block.products["pns"]["pos_ned_m"])[0, :2]
-        res = run_hybrid(inp, self.filter_settings(), epochs, int(t_ns[0]), pos0)
-        block.products["hybrid"] = {"t_ns": t_ns, "north_m": res.north_m, "east_m": res.east_m,
-                                    "result": res}
+        fs = self.filter_settings()
+        res = run_hybrid(inp, fs, epochs, int(t_ns[0]), pos0)
+        north, east, cov = res.north_m, res.east_m, None
         dec = max(1, int(round(1e9 / float(np.median(np.diff(t_ns))) / s.log_rate_hz)))
-        td = t_ns[::dec]
-        north, east = res.north_m[::dec], res.east_m[::dec]
-        ok = np.isfinite(north)
-        if origin is not None and ok.any():
-            up = np.zeros(ok.sum())
-            lat, lon, _h = pymap3d.enu2geodetic(east[ok], north[ok], up, *origin)
-            enu = np.column_stack([east[ok], north[ok], up])
-            color = COLORS["hybrid"]
-            sink.geopoints("/map/hybrid", td[ok], np.column_stack([lat, lon]), color)
-            sink.geotrail("/map/hybrid/trail", np.column_stack([lat, lon]), color)
-            sink.points3d("/world/hybrid", td[ok], enu, color=color)
-            sink.trail("/world/hybrid/trail", enu, color)
-        sig = np.sqrt(res.cov_ne_m2[:, 0, 0] + res.cov_ne_m2[:, 1, 1])
-        sd = max(1, dec // max(1, int(np.median(np.diff(res.step_index))) if
-                               res.step_index.size > 1 else 1))
-        sink.scalars("/hybrid/sigma_2d_m", t_ns[res.step_index][::sd], sig[::sd])
+        if s.smoother:
+            sm = smooth(inp, fs, epochs, int(t_ns[0]), res)
+            north, east, cov = sm.north_m, sm.east_m, sm.cov_ne_m2
+            self._log_track(sink, "hybrid_forward", t_ns, res.north_m, res.east_m, origin, dec)
+            sig = np.sqrt(sm.cov_ne_m2[::dec, 0, 0] + sm.cov_ne_m2[::dec, 1, 1])
+            fin = np.isfinite(sig)
+            sink.scalars("/hybrid/sigma_2d_m", t_ns[::dec][fin], sig[fin])
+        else:
+            sig = np.sqrt(res.cov_ne_m2[:, 0, 0] + res.cov_ne_m2[:, 1, 1])
+            sd = max(1, dec // max(1, int(np.median(np.diff(res.step_index))) if
+                                   res.step_index.size > 1 else 1))
+            sink.scalars("/hybrid/sigma_2d_m", t_ns[res.step_index][::sd], sig[::sd])
+        block.products["hybrid"] = {"t_ns": t_ns, "north_m": north, "east_m": east,
+                                    "forward_north_m": res.north_m,
+                                    "forward_east_m": res.east_m, "result": res}
+        self._log_track(sink, "hybrid", t_ns, north, east, origin, dec)
         recs = res.epochs
         if recs:
             te = np.array([r.t_ns for r in recs], np.int64)
@@ -371,9 +385,25 @@ class HybridStage:
             sink.scalars("/hybrid/innovations/heading_deg", t_ns[res.heading_index],
                          np.degrees(res.heading_innov_rad))
         if block.has("/truth/state"):
-            self.score(block, sink, t_ns, res, epochs, dec)
+            self.score(block, sink, t_ns, res, epochs, dec, north, east, cov)
 
-    def score(self, block, sink, t_ns, res, epochs, dec) -> None:
+    @staticmethod
+    def _log_track(sink, source, t_ns, north_m, east_m, origin, dec) -> None:
+        """``/map/<source>``, ``/world/<source>`` (+ trails) every ``dec``-th sample."""
+        td, north, east = t_ns[::dec], north_m[::dec], east_m[::dec]
+        ok = np.isfinite(north) & np.isfinite(east)
+        if origin is None or not ok.any():
+            return
+        up = np.zeros(ok.sum())
+        lat, lon, _h = pymap3d.enu2geodetic(east[ok], north[ok], up, *origin)
+        enu = np.column_stack([east[ok], north[ok], up])
+        color = COLORS[source]
+        sink.geopoints(f"/map/{source}", td[ok], np.column_stack([lat, lon]), color)
+        sink.geotrail(f"/map/{source}/trail", np.column_stack([lat, lon]), color)
+        sink.points3d(f"/world/{source}", td[ok], enu, color=color)
+        sink.trail(f"/world/{source}/trail", enu, color)
+
+    def score(self, block, sink, t_ns, res, epochs, dec, north_m, east_m, cov_s=None) -> None:
         """Scoring against ``/truth/state`` (module doc)."""
         s = self.settings
         truth = block.columns["/truth/state"]
@@ -384,7 +414,13 @@ class HybridStage:
         tt = np.asarray(truth["stamp_ns"], np.int64)[ok]
         tn = np.interp(t_ns, tt, enu[:, 1])
         te = np.interp(t_ns, tt, enu[:, 0])
-        err = np.hypot(res.north_m - tn, res.east_m - te)
+        if north_m is not res.north_m:  # smoothed: the forward (real-time) figures beside
+            fwd = np.hypot(res.north_m - tn, res.east_m - te)
+            fwd = fwd[np.isfinite(fwd)]
+            if fwd.size:
+                sink.metric("/metrics/hybrid/forward_p95_2d_m", float(np.percentile(fwd, 95)))
+                sink.metric("/metrics/hybrid/forward_max_2d_m", float(fwd.max()))
+        err = np.hypot(north_m - tn, east_m - te)
         fin = np.isfinite(err)
         sink.scalars("/errors/hybrid_2d_m", t_ns[::dec][fin[::dec]], err[::dec][fin[::dec]])
         if fin.any():
@@ -395,7 +431,7 @@ class HybridStage:
             sink.metric("/metrics/hybrid/covered_fraction", float(fin.mean()))
             # distance to the reference path (thesis §6.3.3.3: "within 10 m of the reference")
             d_path = _path_distance_tail(enu[:, :2], tt, np.column_stack(
-                [res.east_m[fin], res.north_m[fin]]), t_ns[fin], 95.0)
+                [east_m[fin], north_m[fin]]), t_ns[fin], 95.0)
             sink.metric("/metrics/hybrid/path_p95_m", float(np.percentile(d_path, 95)))
             sink.metric("/metrics/hybrid/path_max_m", float(d_path.max()))
         pns_pos = block.products["pns"].get("pos_ned_m")
@@ -440,6 +476,15 @@ class HybridStage:
             sink.metric("/metrics/hybrid/nees_in_bounds_fraction",
                         float(np.mean((nees >= lo) & (nees <= hi))))
             sink.metric("/metrics/hybrid/nees_mean", float(nees.mean()))
+        if cov_s is not None:  # the combined track, the sample before each epoch (module doc)
+            j = idx[idx >= 1] - 1
+            j = j[np.isfinite(north_m[j]) & np.isfinite(cov_s[j]).all(axis=(1, 2))]
+            if j.size:
+                d = np.column_stack([north_m[j] - tn[j], east_m[j] - te[j]])
+                x = np.linalg.solve(cov_s[j], d[:, :, None])[:, :, 0]
+                nees = d[:, 0] * x[:, 0] + d[:, 1] * x[:, 1]
+                sink.metric("/metrics/hybrid/smoothed_nees_in_bounds_fraction",
+                            float(np.mean((nees >= lo) & (nees <= hi))))
 
     def finish(self, sink) -> None:
         pass
