@@ -57,7 +57,8 @@ def test_aligned_at_the_first_accepted_fix_then_offset_reopened_after_a_move(nav
     n._device_moved()  # the PNS saw the device move: re-opened only at the next accepted fix
     assert n.ekf.P[I_OFFSET, I_OFFSET] == 0.01
     rec = n.gps(_fix(t_now, 3.0, 4.0))
-    assert rec.decision.accepted and n.ekf.P[I_OFFSET, I_OFFSET] == pytest.approx(math.pi ** 2)
+    assert rec.decision.accepted
+    assert n.ekf.P[I_OFFSET, I_OFFSET] == pytest.approx(n.s.sigma_offset_move_rad ** 2)
     assert not n.ekf.P[I_OFFSET, :I_OFFSET].any()
 
 

@@ -73,6 +73,12 @@ class LiveNavigatorSettings:
     prior's: the EKF's initial coefficient block (None: ``hybrid.sigma_init_coef``, which suits
     coefficients already calibrated on the walk, as the replay's are)."""
     sigma_offset_unknown_rad: float = math.pi
+    sigma_offset_move_rad: float = math.radians(30.0)
+    """Offset σ re-opened after a device move (``auto``). Not π, with which the one course right
+    after it sets the offset wholesale: on indoor-walk seed 5 an outage starting there kept a
+    38° walking-direction error (p95 78.7 m); with 30°, 30° (61.3 m), handheld-walk seeds 0 and
+    3 within 0.2 m of π. The rest of seed 5's error is not explained: the device heading stays
+    within 4°, the replay's unconstrained direction gets 2.7 m."""
     walking_gap_fill_s: float = 0.6
     """Standing shorter than this (s) stays walking: the causal half of the replay's gap filling
     (:func:`estimators.pedestrian.steps.detect_walking`), so that a variance dipping under its
@@ -80,7 +86,7 @@ class LiveNavigatorSettings:
     walking_mode: str = "auto"
     """``constrained``: device heading + the offset state; ``unconstrained``: the PNS's
     acceleration-derived direction (:class:`estimators.pedestrian.dead_reckoning.
-    OffsetTracker`); ``auto``: constrained, the offset σ reset to ``sigma_offset_unknown_rad``
+    OffsetTracker`); ``auto``: constrained, the offset σ reset to ``sigma_offset_move_rad``
     at the first accepted fix after a device move the PNS detects, so that the next GPS
     courses learn the new offset. Not the tracker: on the simulated pocket walks its causal
     direction scatters 5× more than the device heading (72° vs 14° RMS; the replay's centred
@@ -227,7 +233,7 @@ class LiveNavigator:
         if rec.decision.accepted:
             self.mode, self._accepted_t = rec.mode, t_now
             if self._offset_suspect:
-                self._forget_offset(self.s.sigma_offset_unknown_rad)
+                self._forget_offset(self.s.sigma_offset_move_rad)
                 self._offset_suspect = False
         self._emit(t_now, self.ekf.pos[0], self.ekf.pos[1], psi_p, f, walking)
         return rec
