@@ -111,6 +111,38 @@ def test_live_windows_give_the_one_block_result_without_truth(tmp_path, mcap, re
     np.testing.assert_allclose(a.values, b.values, rtol=1e-6)
 
 
+def test_without_a_magnetometer_the_offset_state_turns_the_relative_heading(mcap):
+    """No /imu/mag (walk_0827's IMU): the filter starts on a synthetic field, its heading is
+    relative to the start, and the EKF's offset state (σ π at alignment) turns it to the GPS
+    course; the calibration is given up at once, with a warning."""
+    block = load(open_recording(mcap), topics=[t for t in LIVE_TOPICS if t != "/imu/mag"])
+    block.columns["/truth/state"] = load(open_recording(mcap),
+                                         topics=["/truth/state"]).columns["/truth/state"]
+    pipe = Pipeline([LiveHybridStage], {"live_hybrid": {"enabled": True}})
+    sink = _Metrics()
+    pipe.run([block], sink)
+    assert sink.metrics["/metrics/hybrid_live/p95_2d_m"] <= 9.0  # 6.4 m (6.3 with the field)
+    assert any("magnetometer not calibrated (no magnetometer)" in t for t in sink.texts)
+
+
+class _Metrics:
+    """Keeps the metrics and the /events lines; drops the rest."""
+
+    entities: set = set()
+
+    def __init__(self):
+        self.metrics, self.texts = {}, []
+
+    def metric(self, path, value):
+        self.metrics[path] = value
+
+    def text(self, entity, t_ns, texts, levels):
+        self.texts += list(texts)
+
+    def __getattr__(self, name):
+        return lambda *args, **kwargs: None
+
+
 @pytest.mark.parametrize("section, key, value, message", [
     ("live_hybrid", "rate_hz", 0, "live_hybrid.rate_hz must be positive"),
     ("live_hybrid", "log_rate_hz", -1, "live_hybrid.log_rate_hz must be positive"),

@@ -246,14 +246,15 @@ class LiveHybridStage:
         the MTi's field at the IMU's own stamps is taken as is)."""
         if not len(rows):
             return
-        mags = np.concatenate(self._mag) if self._mag else np.zeros((0, 4))
+        if not self._mag:
+            return  # no magnetometer (yet): the field stays NaN
+        mags = np.concatenate(self._mag)
         if len(mags) > 1 and np.any(np.diff(mags[:, 0]) < 0):
             mags = mags[np.argsort(mags[:, 0], kind="stable")]
         j = np.searchsorted(mags[:, 0], rows[:, 0], side="right") - 1
         ok = (j >= 0) & (rows[:, 0] - mags[np.maximum(j, 0), 0] <= MAG_MAX_AGE_S * 1e9)
         rows[ok, 7:10] = mags[j[ok], 1:4]
-        keep = max(int(j[-1]), 0) if j.size else 0  # the newest used stays for the next rows
-        self._mag = [mags[keep:]] if len(mags) else []
+        self._mag = [mags[max(int(j[-1]), 0):]]  # the newest used stays for the next rows
 
     def _fix(self, ep) -> None:
         if not np.isfinite(self._ref.total_T) and self._first_fix is not None and \
