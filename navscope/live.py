@@ -33,7 +33,7 @@ from collections import deque
 import numpy as np
 
 from navscope import blueprints, config, stages
-from navscope.pipeline import Block, Pipeline, default_workers
+from navscope.pipeline import Block, Pipeline, default_workers, settings_sections
 from navscope.sink import LocalWebViewer, RerunSink, ViewerError
 from navscope.source import load, open_recording
 from navscope.stages.basic import GpsStage, SensorsStage
@@ -160,7 +160,7 @@ class LiveView:
             classes += ESTIMATOR_STAGES
             for cls in ESTIMATOR_STAGES:  # on unless switched off (off by default in replay)
                 self.overrides.setdefault(cls.name, {}).setdefault("enabled", True)
-        known = {c.name for c in classes} | {n for c in classes for n in getattr(c, "uses", {})}
+        known = settings_sections(classes)
         self.pipeline = Pipeline(classes, {k: v for k, v in self.overrides.items()
                                            if k in known})
         for stage in self.pipeline.stages:

@@ -98,12 +98,17 @@ class Events:
         self._rows = []
 
 
+def settings_sections(stage_classes) -> set[str]:
+    """The settings sections stages read: their own and those they share (``uses``)."""
+    return {c.name for c in stage_classes} | {n for c in stage_classes
+                                              for n in getattr(c, "uses", {})}
+
+
 class Pipeline:
     """Builds the stages with their settings and runs blocks through them."""
 
     def __init__(self, stage_classes: list[type], overrides: dict[str, dict]):
-        config.check_sections(overrides, {c.name for c in stage_classes}
-                              | {n for c in stage_classes for n in getattr(c, "uses", {})})
+        config.check_sections(overrides, settings_sections(stage_classes))
         self.stages = []
         for cls in stage_classes:
             settings = config.build(cls.Settings, cls.name, overrides.get(cls.name, {}))

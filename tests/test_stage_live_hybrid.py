@@ -20,6 +20,7 @@ from navscope.stages.basic import GpsStage, SensorsStage
 from navscope.stages.live_hybrid import LiveHybridStage
 from tests.recordings import LIVE_TOPICS, live_items, live_windows
 from tests.rrd_compare import assert_same_rrd
+from tests.stage_sink import CaptureSink
 
 ONLY_LIVE = ["--set", "live_hybrid.enabled=true"] + [
     arg for stage in ("spp", "receiver", "attitude", "attitude_metrics", "pns", "pns_metrics",
@@ -79,11 +80,14 @@ def test_streaming_heading_after_the_in_flight_calibration(replayed):
     assert len(cal) == 1, texts
     live = replayed.series("/heading/filter_live")
     truth = replayed.series("/heading/truth")
-    after = live.t_ns > cal[0] + 20e9  # the heading filter has converged to it
-    ref = np.interp(live.t_ns[after], truth.t_ns,
-                    np.unwrap(np.radians(np.nan_to_num(truth.values.ravel()))))
-    d = np.degrees(np.angle(np.exp(1j * (np.radians(live.values.ravel()[after]) - ref))))
-    assert np.percentile(np.abs(d), 95) <= 5.0
+    v, tv = live.values.ravel(), truth.values.ravel()
+    both = np.isfinite(v[1:]) & np.isfinite(v[:-1])
+    assert (np.abs(np.diff(v))[both] <= 180.0).all()  # NaN between samples across ±180°
+    after = (live.t_ns > cal[0] + 20e9) & np.isfinite(v)  # the filter has converged to it
+    ok = np.isfinite(tv)
+    ref = np.interp(live.t_ns[after], truth.t_ns[ok], np.unwrap(np.radians(tv[ok])))
+    d = np.degrees(np.angle(np.exp(1j * (np.radians(v[after]) - ref))))
+    assert after.sum() > 500 and np.percentile(np.abs(d), 95) <= 5.0
 
 
 def test_live_windows_give_the_one_block_result_without_truth(tmp_path, mcap, replayed):
@@ -119,28 +123,10 @@ def test_without_a_magnetometer_the_offset_state_turns_the_relative_heading(mcap
     block.columns["/truth/state"] = load(open_recording(mcap),
                                          topics=["/truth/state"]).columns["/truth/state"]
     pipe = Pipeline([LiveHybridStage], {"live_hybrid": {"enabled": True}})
-    sink = _Metrics()
+    sink = CaptureSink()
     pipe.run([block], sink)
     assert sink.metrics["/metrics/hybrid_live/p95_2d_m"] <= 9.0  # 6.4 m (6.3 with the field)
-    assert any("magnetometer not calibrated (no magnetometer)" in t for t in sink.texts)
-
-
-class _Metrics:
-    """Keeps the metrics and the /events lines; drops the rest."""
-
-    entities: set = set()
-
-    def __init__(self):
-        self.metrics, self.texts = {}, []
-
-    def metric(self, path, value):
-        self.metrics[path] = value
-
-    def text(self, entity, t_ns, texts, levels):
-        self.texts += list(texts)
-
-    def __getattr__(self, name):
-        return lambda *args, **kwargs: None
+    assert sink.events("live_hybrid: magnetometer not calibrated (no magnetometer)")
 
 
 @pytest.mark.parametrize("section, key, value, message", [

@@ -46,6 +46,8 @@ from estimators.hybrid.loose_ped_ekf import (
     EpochRecord,
     HybridSettings,
     PedestrianHybridEkf,
+    alignment_sigma_m,
+    unaligned_record,
 )
 from estimators.pedestrian import dead_reckoning as dr
 from estimators.pedestrian.speed_model import LinearSpeedModel
@@ -152,7 +154,6 @@ class LiveNavigator:
         self._ring_count = 0
         self.monitor = QualityMonitor(self.hybrid.rules)
         self.ekf: PedestrianHybridEkf | None = None
-        self.t_s = float("nan")
         self._buf: list[tuple] = []  # (dt, MEAN, FREQ, STD, walking, ψ_p, interference)
         self._last: tuple | None = None  # (t, features, walking, ψ_p, interference)
         self._step_t0 = float("nan")
@@ -165,7 +166,6 @@ class LiveNavigator:
     # -- inputs ---------------------------------------------------------------------------------
     def imu(self, t_s: float, gyro_frd_radps, accel_frd_mps2, mag_frd_T) -> None:
         out = self.att.update(t_s, gyro_frd_radps, accel_frd_mps2, mag_frd_T)
-        self.t_s = float(t_s)
         if not out.flags.initialised or not math.isfinite(out.heading_deg):
             return
         self.heading_deg = out.heading_deg
@@ -215,17 +215,12 @@ class LiveNavigator:
         if self.ekf is None:
             dec = self.monitor.screen(ep, walking)
             if not dec.accepted:
-                rec = EpochRecord(ep.t_ns, -1, dec, MODE_MEMS, np.full(2, np.nan), float("nan"),
-                                  float("nan"), float("nan"),
-                                  np.asarray(self.s.coefficients, float), 0.0, 0.0)
+                rec = unaligned_record(ep, -1, dec, self.s.coefficients)
                 self.records.append(rec)
                 return rec
-            c = ep.cov_ne_m2
-            sig = (math.sqrt(max(c[0, 0], 1e-6)) if np.isfinite(c).all()
-                   else self.hybrid.sigma0_pos_m * max(ep.hdop, 1.0) if np.isfinite(ep.hdop)
-                   else self.hybrid.sigma0_pos_m)
             self.ekf = PedestrianHybridEkf(self.hybrid, ep.pos_ne_m,
-                                           np.asarray(self.s.coefficients, float), sig)
+                                           np.asarray(self.s.coefficients, float),
+                                           alignment_sigma_m(ep, self.hybrid))
             if self.s.coefficient_cov is not None:
                 self.ekf.P[I_COEF, I_COEF] = np.reshape(self.s.coefficient_cov, (3, 3))
         rec = self.ekf.gps_epoch(ep, t_now, f, walking, psi_p, 0.0)

@@ -636,6 +636,23 @@ class PedestrianHybridEkf:
         return rec
 
 
+def unaligned_record(ep: GpsEpoch, index: int, decision: Decision, coefficients) -> EpochRecord:
+    """The record of a fix screened out before the filter is aligned: MEMS mode, no innovation,
+    the initial coefficients (zeros when the speed is given)."""
+    coef = np.asarray(coefficients if coefficients is not None else np.zeros(3), float)
+    nan = float("nan")
+    return EpochRecord(ep.t_ns, index, decision, MODE_MEMS, np.full(2, nan), nan, nan, nan, coef,
+                       0.0, 0.0)
+
+
+def alignment_sigma_m(ep: GpsEpoch, s: HybridSettings) -> float:
+    """Initial position σ per axis (m) when the filter aligns on fix ``ep``: from its covariance,
+    else ``sigma0_pos_m`` × HDOP (HDOP 1 when not reported)."""
+    if np.isfinite(ep.cov_ne_m2).all():
+        return math.sqrt(max(ep.cov_ne_m2[0, 0], 1e-6))
+    return s.sigma0_pos_m * (max(ep.hdop, 1.0) if np.isfinite(ep.hdop) else 1.0)
+
+
 def run_hybrid(inp: HybridInputs, s: HybridSettings, epochs: list[GpsEpoch], t0_ns: int,
                init_pos_ne_m=None) -> HybridResult:
     """Batch run over the input samples (``t_s`` from ``t0_ns``). ``init_pos_ne_m``: start
@@ -691,15 +708,10 @@ def run_hybrid(inp: HybridInputs, s: HybridSettings, epochs: list[GpsEpoch], t0_
             if ekf is None:
                 dec = QualityMonitor(s.rules).screen(ep, bool(walking[a]))
                 if not dec.accepted:
-                    records.append(EpochRecord(ep.t_ns, a, dec, MODE_MEMS, np.full(2, np.nan),
-                                               float("nan"), float("nan"), float("nan"),
-                                               np.asarray(inp.coefficients if inp.coefficients
-                                                          is not None else np.zeros(3)),
-                                               0.0, 0.0))
+                    records.append(unaligned_record(ep, a, dec, inp.coefficients))
                     continue
-                sig = math.sqrt(max(ep.cov_ne_m2[0, 0], 1e-6)) if np.isfinite(
-                    ep.cov_ne_m2).all() else s.sigma0_pos_m * max(ep.hdop, 1.0)
-                ekf = PedestrianHybridEkf(s, ep.pos_ne_m, inp.coefficients, sig)
+                ekf = PedestrianHybridEkf(s, ep.pos_ne_m, inp.coefficients,
+                                          alignment_sigma_m(ep, s))
             sp = speed_given[a] if speed_given is not None else 0.0
             rec = ekf.gps_epoch(ep, float(t[a]), f[a], bool(walking[a]), float(psi_p[a]),
                                 float(sp))

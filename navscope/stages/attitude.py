@@ -323,6 +323,15 @@ def calibrate_mag(t_s, gyro, accel, mag, ref: Reference, s: AttitudeSettings,
     return out
 
 
+def reference_mismatch(ref: Reference, learnt_total_T: float, learnt_dip_deg: float,
+                       s: AttitudeSettings) -> bool:
+    """The calibrated field disagrees with the reference (none, magnitude off by more than
+    ``reference_mismatch_fraction``, or dip by more than 10°): the learnt one is used instead."""
+    return (not np.isfinite(ref.total_T)
+            or abs(learnt_total_T / ref.total_T - 1.0) > s.reference_mismatch_fraction
+            or abs(learnt_dip_deg - ref.dip_deg) > 10.0)
+
+
 def learnt_reference(t_s, gyro, accel, mag_cal, window_s, s: AttitudeSettings):
     """Median total intensity (T) and dip (deg) of the calibrated field over a window, with the
     levelled strapdown attitude (tilt only matters)."""
@@ -447,16 +456,21 @@ class AttitudeEstimate:
     notes: list = field(default_factory=list)
 
 
+SYNTHETIC_FIELD_T, SYNTHETIC_DIP_DEG = 50e-6, 60.0
+SYNTHETIC_FIELD_NED_T = SYNTHETIC_FIELD_T * np.array(
+    [math.cos(math.radians(SYNTHETIC_DIP_DEG)), 0.0, math.sin(math.radians(SYNTHETIC_DIP_DEG))])
+"""The field (T, NED, heading 0) a filter without a magnetometer initialises on."""
+
+
 def _synthetic_init_field(t_s, gyro, accel, settings: af.Settings):
     """No magnetometer: a field consistent with heading 0 during the init window only (the filter
     needs one to initialise), NaN afterwards — the heading is then relative to the start."""
     end = int(np.searchsorted(t_s, t_s[0] + settings.init_window_s, side="left")) + 1
     q, _ = _rough_attitude(t_s, gyro, accel, min(end, len(t_s)))
-    dip = math.radians(60.0)
-    ned = np.array([math.cos(dip), 0.0, math.sin(dip)]) * 50e-6
     mag = np.full((len(t_s), 3), np.nan)
-    mag[: len(q)] = fr.quat_rotate(fr.quat_conjugate(q), np.tile(ned, (len(q), 1)))
-    return mag, 50e-6, 60.0
+    mag[: len(q)] = fr.quat_rotate(fr.quat_conjugate(q),
+                                   np.tile(SYNTHETIC_FIELD_NED_T, (len(q), 1)))
+    return mag, SYNTHETIC_FIELD_T, SYNTHETIC_DIP_DEG
 
 
 def estimate(block: Block, s: AttitudeSettings) -> AttitudeEstimate:
@@ -472,9 +486,7 @@ def estimate(block: Block, s: AttitudeSettings) -> AttitudeEstimate:
     total, dip = ref.total_T, ref.dip_deg
     if has_mag and cal.calibrated:
         learnt_total, learnt_dip = learnt_reference(t_s, gyro, accel, mag_cal, cal.window_s, s)
-        mismatch = not np.isfinite(total) or abs(learnt_total / total - 1.0) > \
-            s.reference_mismatch_fraction or abs(learnt_dip - dip) > 10.0
-        if mode == "vehicle" or mismatch:
+        if mode == "vehicle" or reference_mismatch(ref, learnt_total, learnt_dip, s):
             notes.append(f"reference field learnt from the calibration window: "
                          f"{learnt_total * 1e9:.0f} nT, dip {learnt_dip:.1f}° "
                          f"(WMM: {total * 1e9:.0f} nT, dip {dip:.1f}°)")

@@ -9,7 +9,7 @@ import pymap3d
 
 from estimators.frames import device_heading_deg
 from navscope.pipeline import Block
-from navscope.series import break_wraps, course_deg
+from navscope.series import break_wraps, break_wraps_continued, course_deg
 
 COLORS = {"gps": (230, 80, 60), "gps2": (240, 170, 40), "truth": (40, 200, 90),
           "spp": (90, 140, 250), "pns": (200, 90, 220), "pns_constrained": (150, 150, 150),
@@ -223,13 +223,9 @@ class GpsStage:
 
     def _course(self, source: str, t_ns, course):
         """``break_wraps`` continued across blocks (the previous block's last course first)."""
-        prev = self._last_course.get(source)
-        if len(t_ns):
-            self._last_course[source] = (int(t_ns[-1]), float(course[-1]))
-        if prev is None or not len(t_ns):
-            return break_wraps(t_ns, course)
-        t, c = break_wraps(np.r_[prev[0], t_ns], np.r_[prev[1], course])
-        return t[1:], c[1:]
+        t, c, self._last_course[source] = break_wraps_continued(
+            self._last_course.get(source), t_ns, course)
+        return t, c
 
     def finish(self, sink) -> None:
         """Live view: the complete trail of every receiver whose last one was withheld."""

@@ -49,13 +49,16 @@ from estimators.hybrid.live_navigator import (
 )
 from estimators.pedestrian import dead_reckoning as dr
 from navscope.pipeline import Block, require
+from navscope.series import break_wraps_continued
 from navscope.stages.attitude import (
+    SYNTHETIC_FIELD_NED_T,
     AttitudeSettings,
     Reference,
     calibrate_mag,
     first_fix,
     imu_frd,
     learnt_reference,
+    reference_mismatch,
     wmm_reference,
 )
 from navscope.stages.basic import COLORS, origin_of
@@ -84,10 +87,6 @@ class LiveHybridSettings:
     calibration_every_s: float = field(default=10.0, metadata={
         "doc": "magnetometer calibration (the attitude stage's, on the samples so far) tried "
                "every this many s of data until it succeeds or attitude.calibration_max_s ends"})
-
-
-SYNTHETIC_FIELD_NED_T = 50e-6 * np.array([math.cos(math.radians(60.0)), 0.0,
-                                          math.sin(math.radians(60.0))])
 
 
 def _synthetic_field(accel_frd_mps2) -> np.ndarray:
@@ -130,7 +129,9 @@ class LiveHybridStage:
         self._fixes: list = []  # pending (t_ns, GpsEpoch)
         self._first_fix = None  # (lat, lon, h, t_ns)
         self._t_first_ns: int | None = None
-        self._k: int | None = None
+        self._k: int | None = None  # IMU samples averaged per navigator sample
+        self._rate_in_hz = float("nan")  # the IMU's own rate (Hz)
+        self._last_heading = None  # (t_ns, deg) last logged, for the wraps between windows
         self._newest_ns = -(2**62)
         self._origin = None
         self._next_log_s = -math.inf
@@ -162,10 +163,11 @@ class LiveHybridStage:
                 fix = block.columns["/gps/fix"]
                 ok = (fix["status"] >= 0) & np.isfinite(fix["lat_deg"])
                 self._first_fix = (*pos, int(fix["stamp_ns"][np.flatnonzero(ok)[0]]))
+        origin = origin_of(block)
         if self._origin is None:
-            self._origin = origin_of(block)
+            self._origin = origin
         prefix = f"/{self.hybrid_settings.gps}"
-        if block.has(f"{prefix}/fix") and origin_of(block) is not None:
+        if block.has(f"{prefix}/fix") and origin is not None:
             self._fixes += [(e.t_ns, e) for e in gps_epochs(block, prefix)]
         truth = block.columns.get("/truth/state")
         if truth is not None and len(truth["stamp_ns"]):
@@ -183,7 +185,7 @@ class LiveHybridStage:
             pns=dr.PnsSettings(window_s=p.window_s,
                                walking_variance_min_m2ps4=p.walking_variance_min_m2ps4),
             coefficients=coef, coefficient_cov=cov, walking_mode=p.mode)
-        self.nav = LiveNavigator(nav, self._rate_hz(), self._t_first_ns)
+        self.nav = LiveNavigator(nav, self._rate_in_hz / self._k, self._t_first_ns)
 
     def _set_reference(self) -> None:
         """The WMM field and normal gravity at the first fix, from then on."""
@@ -195,10 +197,6 @@ class LiveHybridStage:
                             f"{ref.total_T * 1e9:.0f} nT, dip {ref.dip_deg:.1f}°, declination "
                             f"{ref.declination_deg:.1f}°", "INFO"))
 
-    def _rate_hz(self) -> float:
-        t = np.concatenate(self._raw)[:RATE_SAMPLES + 1, 0] if self._raw else np.zeros(0)
-        return 1e9 / float(np.median(np.diff(t))) / self._k if t.size > 1 else self.settings.rate_hz
-
     # -- the run --------------------------------------------------------------------------------
     def _run(self, horizon_ns: float) -> None:
         raw = np.concatenate(self._raw) if self._raw else np.zeros((0, 10))
@@ -206,7 +204,8 @@ class LiveHybridStage:
             if raw.shape[0] <= RATE_SAMPLES and horizon_ns < math.inf:
                 return
             dt = np.median(np.diff(raw[:RATE_SAMPLES + 1, 0])) / 1e9 if raw.shape[0] > 1 else 0
-            self._k = max(1, int(round(1.0 / (dt * self.settings.rate_hz)))) if dt > 0 else 1
+            self._rate_in_hz = 1.0 / dt if dt > 0 else self.settings.rate_hz
+            self._k = max(1, int(round(self._rate_in_hz / self.settings.rate_hz)))
         if self.nav is None:
             self._start()
         k, t0 = self._k, self._t_first_ns
@@ -274,8 +273,7 @@ class LiveHybridStage:
             total, dip = self._ref.total_T, self._ref.dip_deg
             learnt_total, learnt_dip = learnt_reference(t, gyro, accel, cal.apply(mag),
                                                         cal.window_s, a)
-            if not np.isfinite(total) or abs(learnt_total / total - 1.0) > \
-                    a.reference_mismatch_fraction or abs(learnt_dip - dip) > 10.0:
+            if reference_mismatch(self._ref, learnt_total, learnt_dip, a):
                 total, dip = learnt_total, learnt_dip
             self.nav.set_mag_calibration(cal.hard_iron_frd_T, cal.soft_iron_correction,
                                          total, dip)
@@ -334,7 +332,9 @@ class LiveHybridStage:
                       color=color)
         sink.scalars("/hybrid_live/sigma_2d_m", t_ns, np.array([f.sigma_2d_m for f in keep]))
         sink.scalars("/hybrid_live/mode", t_ns, np.array([float(f.mode) for f in keep]))
-        sink.scalars("/heading/filter_live", t_ns, np.array([f.heading_deg for f in keep]))
+        t_h, heading, self._last_heading = break_wraps_continued(
+            self._last_heading, t_ns, [f.heading_deg for f in keep])
+        sink.scalars("/heading/filter_live", t_h, heading)  # NaN at ±180° wraps (DESIGN.md)
         self._track.append((t_ns, north, east))
 
     def _score(self, sink) -> None:

@@ -126,7 +126,7 @@ class Store:
     def remove_temporaries(self, rel: str) -> int:
         """Remove the temporary files a killed writer left under ``rel`` (``.tmp-`` names of
         :meth:`write_atomic` and :meth:`put_file`); call only while no worker writes there."""
-        stale = [n for n in self.listdir(rel) if n.startswith(".tmp-") or ".tmp-" in n]
+        stale = [n for n in self.listdir(rel) if ".tmp-" in n]
         for name in stale:
             self.remove(f"{rel}/{name}" if rel else name)
         return len(stale)
