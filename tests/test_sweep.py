@@ -282,7 +282,8 @@ def test_targets_come_from_metric_comparisons():
 def test_ready_made_specs_load():
     from navscope import datasets
 
-    for name in ("fig_2_21_acquisition.toml", "fig_4_7_baro_lsq.toml", "acceptance.toml"):
+    for name in ("fig_2_21_acquisition.toml", "fig_4_7_baro_lsq.toml", "acceptance.toml",
+                 "hybrid_indoor_walk.toml"):
         spec = load_spec(datasets.path(f"sweeps/{name}"))
         assert spec.points
     acceptance = load_spec(datasets.path("sweeps/acceptance.toml"))
