@@ -51,6 +51,36 @@ def _sim_walk(seed: int, kind: str = "pocket", duration_s: float = 240.0):
     return dev, imu, mag
 
 
+def _tilt_error_deg(q_est, q_true):
+    """Tilt error (deg): the angle between the estimated and the true body-frame down axis."""
+    down = np.array([0.0, 0.0, 1.0])
+    d_est = fr.quat_rotate(fr.quat_conjugate(q_est), down)
+    d_true = fr.quat_rotate(fr.quat_conjugate(q_true), down)
+    return np.degrees(np.arccos(np.clip(np.sum(d_est * d_true, axis=1), -1.0, 1.0)))
+
+
+@pytest.mark.parametrize("seed", [3, 5])
+def test_lowpassed_accelerometer_update_cuts_the_pocket_tilt_error(seed):
+    """The navigation-frame low-pass of the specific force (``accel_lowpass_tau_s``, our
+    addition) against the per-sample update of eq. 4.16 on the same simulated pocket walks:
+    the rectified lever-arm accelerations of the swinging thigh no longer pull the tilt, and
+    the accelerometer bias is learnt as the walker turns; the heading follows."""
+    dev, imu, mag = _sim_walk(seed)
+    t = imu.time_s
+    scored = t >= 20.0
+    out = {}
+    for tau in (1.5, 0.0):
+        res = af.run_attitude_filter(t, imu.gyro_frd_radps, imu.accel_frd_mps2, mag.mag_frd_T,
+                                     _settings(_TruthCal(mag), accel_lowpass_tau_s=tau))
+        tilt = _tilt_error_deg(res.ikf_quat_wxyz[scored], dev.quat_nb_wxyz[scored])
+        err = heading_error_deg(res.heading_deg, fr.device_heading_deg(dev.quat_nb_wxyz))
+        out[tau] = (_rms(tilt), _rms(err[scored]))
+    (tilt_lp, head_lp), (tilt_raw, head_raw) = out[1.5], out[0.0]
+    assert tilt_lp < 0.8 * tilt_raw
+    assert tilt_lp < 1.0
+    assert head_lp < head_raw
+
+
 def _calibrate_from_turn(t, gyro, accel, mag, end_s=24.0):
     """Application-side pipeline: static bias + levelling at rest, strapdown over the
     calibration turn, attitude-aided hard-iron fit (no truth used)."""

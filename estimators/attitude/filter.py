@@ -58,6 +58,7 @@ from estimators.attitude.ikf import (
     ikf_predict,
     ikf_propagate_quat,
     ikf_update_accel,
+    ikf_update_gravity_nav,
     ikf_update_gyro,
     ikf_update_norm,
     ikf_update_rate,
@@ -156,10 +157,13 @@ class Settings:
     gyro_bias_sigma_radps: float = 0.1 * DEG
     """Steady-state σ of the in-run gyro bias (MTi in-run instability ≈ 0.05 °/s, ×2)."""
     gyro_bias_tau_s: float = 200.0
-    gyro_bias_motion_noise_factor: float = 0.1
+    gyro_bias_motion_noise_factor: float = 0.5
     """Motion-adaptive bias model: in motion the bias driving noise is scaled by this factor
-    (the bias is learnt mainly at rest, through the zero-rate update); letting it wander freely
-    in motion let mis-modelled accelerations drive the unobservable vertical bias away."""
+    (the bias is learnt mainly at rest, through the zero-rate update). With the per-sample
+    accelerometer update (vehicle preset: 0.1) letting it wander freely in motion let
+    mis-modelled accelerations drive the unobservable vertical bias away (2.4 °/s on a
+    simulated pocket walk at 1.0); the low-passed update tolerates 0.5, which follows the
+    thermal drift of the bias better."""
     gyro_bias_init_sigma_radps: float = 0.5 * DEG
     """Initial σ of an unknown turn-on bias (in-motion start): Table 3.2 biases reach 0.62 °/s
     (1 °/s let mis-modelled accelerations drive the estimates to several °/s in a pocket)."""
@@ -183,6 +187,24 @@ class Settings:
     lever-arm acceleration peaks), and the accelerometer then pulled the tilt by 1–2° (simulated
     pocket walk, even with a perfect IMU: tilt RMS 1.4–1.8° → 0.8°, heading RMS ≈ ÷1.5)."""
     user_accel_tau_s: float = 0.05
+    accel_lowpass_tau_s: float = 1.5
+    """In motion, the accelerometer measures the tilt (and its bias) through its
+    navigation-frame low-pass (:func:`~estimators.attitude.ikf.ikf_update_gravity_nav`: two
+    cascaded first-order stages of this time constant, kept consistent with every correction)
+    instead of sample by sample (our addition). The rectified lever-arm accelerations of a
+    pocket biased the per-sample update: on simulated pocket walks (seeds 101–104) the IKF tilt
+    RMS goes 1.06–1.33° → 0.78–0.84° and the heading RMS 1.1–11.8° → 0.8–8.8°. 0 = the
+    per-sample update of eq. 4.16 (the thesis; the vehicle preset, whose sustained
+    accelerations do not average out)."""
+    accel_lowpass_noise_mps2: float = 0.5
+    """Per-sample σ of each horizontal component of that low-pass: large, since successive
+    low-passed values are strongly correlated (≈ a tilt time constant of a few seconds)."""
+    accel_lowpass_max_tilt_sigma_deg: float = 1.0
+    """The per-sample update stays in use while the IKF tilt σ is above this ..."""
+    accel_lowpass_max_gyro_bias_sigma_dps: float = 0.1
+    """... or the σ of the horizontal gyro bias (body axes off the vertical) is above this: after
+    an in-motion initialisation the tilt and the turn-on biases must converge within seconds,
+    faster than the low-pass lags."""
     accel_jerk_gain: float = 2.0
     """Motion-adaptive user-acceleration σ: ``max(σ_rest, gain·rms(df/dt)·√(Ts·τ/2))``."""
     accel_norm_gain: float = 0.0
@@ -218,10 +240,12 @@ class Settings:
     """Steady-state σ of the IKF heading drift rate ḃ (integrated GM): the residual vertical
     gyro bias after the IKF (in-run 0.05 °/s, ×2)."""
     heading_bias_rate_tau_s: float = 100.0
-    heading_sigma_tilt_factor: float = 3.0
+    heading_sigma_tilt_factor: float = 2.0
     """The output heading σ adds ``factor × |∂ψ/∂tilt| × σ_tilt`` (EASR heading sensitivity to
     the IKF tilt error, large near the EASR threshold). The factor allows for the IKF tilt σ
-    being optimistic in a pocket (0.3° claimed vs 0.8–1.3° RMS in simulated walks)."""
+    being optimistic in a pocket (0.25–0.3° claimed vs 0.7–1.0° RMS in simulated walks; 2 gives
+    a normalised heading error RMS of 0.58–1.31 on eight pocket-walk seeds, 3 gave 0.58–1.00
+    with the per-sample accelerometer update)."""
     ikf_decouple_heading: bool = True
     """Keep the IKF heading uncorrelated with the other IKF states (see
     :func:`estimators.attitude.ikf.ikf_decouple_heading`)."""
@@ -233,8 +257,11 @@ class Settings:
     the IKF covariance and a motion term are added."""
     mag_motion_noise_deg_per_mps2: float = 1.0
     """Extra magnetic-heading σ per m/s² of user-acceleration σ (tilt transients in motion)."""
-    mag_perturbation_sigma_deg: float = 1.5
-    """Steady-state σ of the magnetic perturbation I (residual calibration, local anomalies)."""
+    mag_perturbation_sigma_deg: float = 0.75
+    """Steady-state σ of the magnetic perturbation I (residual calibration, local anomalies).
+    1.5 made the heading σ pessimistic once the low-passed tilt update had cut the error
+    (normalised heading error RMS 0.48 on a clean 3-min pocket walk); 0.75 gives 0.65 there
+    and 1.05–1.56 over eight 13-min pocket-walk seeds, with the same accuracy."""
     mag_perturbation_tau_s: float = 20.0
     mag_gate_sigma: float = 4.0
     """χ² gate on the normalised magnetic innovation (catches disturbances that keep magnitude
@@ -264,6 +291,10 @@ class Settings:
     mag_turn_spread_factor: float = 4.0
     mag_turn_spread_s: float = 20.0
     """Time constant of the running spread (RMS of fast − slow) used by the field-turn trigger."""
+    mag_recalibration_sigma_deg: float = 30.0
+    """A calibration set in flight (:meth:`AttitudeFilter.set_mag_calibration`) moves the
+    magnetic heading by up to tens of degrees: the HKF's IKF-heading bias variance grows by
+    this σ² so that the calibrated heading is accepted at once."""
     mag_gate_timeout_s: float = 25.0
     """After this long with every magnetic update gated, the IKF-heading bias variance is
     inflated by the squared innovation so that the gate reopens (recovery from a wrong heading;
@@ -289,8 +320,12 @@ class Settings:
 
 def vehicle_settings(**overrides) -> Settings:
     """Preset for a land vehicle: σ of the user acceleration also from the specific-force norm
-    (sustained accelerations with little jerk) — halves the heading RMS in simulated drives."""
-    return Settings(**{"accel_norm_gain": 2.0, **overrides})
+    (sustained accelerations with little jerk) — halves the heading RMS in simulated drives;
+    the per-sample accelerometer update (a car's accelerations do not average out over
+    seconds) with the bias, perturbation and σ values tuned with it on drives."""
+    return Settings(**{"accel_norm_gain": 2.0, "accel_lowpass_tau_s": 0.0,
+                       "gyro_bias_motion_noise_factor": 0.1, "mag_perturbation_sigma_deg": 1.5,
+                       "heading_sigma_tilt_factor": 3.0, **overrides})
 
 
 class _Params(NamedTuple):
@@ -318,6 +353,10 @@ class _Params(NamedTuple):
     sig_a: float
     sig_a_max: float
     sig_a_motion: float
+    lp_tau: float
+    lp_r: float
+    lp_max_tilt_var: float
+    lp_max_bias_var: float
     accel_jerk_gain: float
     accel_norm_gain: float
     tau_motion: float
@@ -383,6 +422,10 @@ def _params(s: Settings, ref_field_T: float, ref_dip_rad: float) -> _Params:
         sig_a=s.user_accel_sigma_mps2,
         sig_a_max=s.user_accel_sigma_max_mps2,
         sig_a_motion=s.user_accel_motion_sigma_mps2,
+        lp_tau=s.accel_lowpass_tau_s,
+        lp_r=s.accel_lowpass_noise_mps2**2,
+        lp_max_tilt_var=(s.accel_lowpass_max_tilt_sigma_deg * DEG) ** 2,
+        lp_max_bias_var=(s.accel_lowpass_max_gyro_bias_sigma_dps * DEG) ** 2,
         accel_jerk_gain=s.accel_jerk_gain,
         accel_norm_gain=s.accel_norm_gain,
         tau_motion=s.motion_smoothing_s,
@@ -453,7 +496,12 @@ AUX_AZ_SLOW = 35
 AUX_AZ_SPREAD2 = 36
 AUX_AZ_INIT = 37
 AUX_TURN_PREV = 38
-AUX_SIZE = 39
+AUX_LP1 = 39  # 39..41 navigation-frame specific-force low-pass, first stage
+AUX_LP2 = 42  # 42..44 second stage
+AUX_LPR1 = 45  # 45..53 the same low-pass of R_b2n (row-major), first stage
+AUX_LPR2 = 54  # 54..62 second stage
+AUX_TILT_VAR = 63  # IKF tilt variance of the previous sample (rad²)
+AUX_SIZE = 64
 
 # output layout (float64 per sample)
 OUT_HEADING = 0
@@ -526,6 +574,88 @@ def _heading_tilt_gain2(qw, qx, qy, qz, easr_th, psi):
         g = ((psi2 - psi + math.pi) % (2.0 * math.pi) - math.pi) / d
         tot += g * g
     return tot
+
+
+@numba.njit(cache=True)
+def _rotate_b2n(qw, qx, qy, qz, v):
+    """``R_b2n(q)·v`` (q body→NED, w first)."""
+    out = np.empty(3)
+    out[0] = ((1.0 - 2.0 * (qy * qy + qz * qz)) * v[0] + 2.0 * (qx * qy - qw * qz) * v[1]
+              + 2.0 * (qx * qz + qw * qy) * v[2])
+    out[1] = (2.0 * (qx * qy + qw * qz) * v[0] + (1.0 - 2.0 * (qx * qx + qz * qz)) * v[1]
+              + 2.0 * (qy * qz - qw * qx) * v[2])
+    out[2] = (2.0 * (qx * qz - qw * qy) * v[0] + 2.0 * (qy * qz + qw * qx) * v[1]
+              + (1.0 - 2.0 * (qx * qx + qy * qy)) * v[2])
+    return out
+
+
+@numba.njit(cache=True)
+def _horizontal_bias_var(x, P):
+    """Mean variance (rad²/s²) of the gyro bias over the two body directions orthogonal to the
+    vertical ``u_b = R_n2b·e_down``: ``(tr P_bg − u_bᵀ P_bg u_b) / 2``."""
+    qw, qx, qy, qz = x[0], x[1], x[2], x[3]
+    u0 = 2.0 * (qx * qz - qw * qy)
+    u1 = 2.0 * (qy * qz + qw * qx)
+    u2 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    u = (u0, u1, u2)
+    tr = P[4, 4] + P[5, 5] + P[6, 6]
+    quad = 0.0
+    for i in range(3):
+        for j in range(3):
+            quad += u[i] * P[4 + i, 4 + j] * u[j]
+    return 0.5 * (tr - quad)
+
+
+@numba.njit(cache=True)
+def _lowpass_nav_step(x, aux, accel, alpha):
+    """One step of the two cascaded first-order low-passes (gain ``alpha``) of
+    ``R_b2n(q̂)(f − b̂_a)`` and of ``R_b2n(q̂)`` (:func:`ikf_update_gravity_nav`)."""
+    fb = np.empty(3)
+    for i in range(3):
+        fb[i] = accel[i] - x[10 + i]
+    fn = _rotate_b2n(x[0], x[1], x[2], x[3], fb)
+    e = np.zeros(3)
+    for c in range(3):  # column c of R_b2n = R_b2n·e_c
+        e[c] = 1.0
+        col = _rotate_b2n(x[0], x[1], x[2], x[3], e)
+        e[c] = 0.0
+        for r in range(3):
+            k = 3 * r + c
+            aux[AUX_LPR1 + k] += alpha * (col[r] - aux[AUX_LPR1 + k])
+            aux[AUX_LPR2 + k] += alpha * (aux[AUX_LPR1 + k] - aux[AUX_LPR2 + k])
+    for i in range(3):
+        aux[AUX_LP1 + i] += alpha * (fn[i] - aux[AUX_LP1 + i])
+        aux[AUX_LP2 + i] += alpha * (aux[AUX_LP1 + i] - aux[AUX_LP2 + i])
+
+
+@numba.njit(cache=True)
+def _lowpass_nav_follow(x, aux, q_before, ba_before):
+    """Keep the low-passes consistent with this sample's corrections: the attitude correction
+    ``Δ = q ∘ q_before*`` turns every NED vector (the specific force and the columns of R̄),
+    and a bias change ``δb`` removes ``R̄·δb`` from the low-passed specific force."""
+    aw, ax, ay, az = x[0], x[1], x[2], x[3]
+    bw, bx, by, bz = q_before[0], -q_before[1], -q_before[2], -q_before[3]
+    dw = aw * bw - ax * bx - ay * by - az * bz
+    dx = aw * bx + ax * bw + ay * bz - az * by
+    dy = aw * by - ax * bz + ay * bw + az * bx
+    dz = aw * bz + ax * by - ay * bx + az * bw
+    db = np.empty(3)
+    for i in range(3):
+        db[i] = x[10 + i] - ba_before[i]
+    v = np.empty(3)
+    for f_at, r_at in ((AUX_LP1, AUX_LPR1), (AUX_LP2, AUX_LPR2)):
+        for r in range(3):
+            v[r] = aux[f_at + r] - (aux[r_at + 3 * r] * db[0] + aux[r_at + 3 * r + 1] * db[1]
+                                    + aux[r_at + 3 * r + 2] * db[2])
+        out = _rotate_b2n(dw, dx, dy, dz, v)
+        for r in range(3):
+            aux[f_at + r] = out[r]
+        for c in range(3):
+            for r in range(3):
+                v[r] = aux[r_at + 3 * r + c]
+            out = _rotate_b2n(dw, dx, dy, dz, v)
+            for r in range(3):
+                aux[r_at + 3 * r + c] = out[r]
 
 
 @numba.njit(cache=True)
@@ -655,10 +785,22 @@ def _filter_step(x, P, h, Ph, aux, det, mbuf, work, prm, mag_off, mag_w, t, gyro
                 ikf_update_rate(x, P, 1, wy_m, prm.sg_r, work)
                 flags |= FLAG_MAG_RATES_USED
     ikf_propagate_quat(x, P, dt, prm.quat_q, work)
-    ikf_update_accel(x, P, accel, prm.gravity, prm.accel_r, prm.tilt_only != 0.0, work)
+    lowpass = prm.lp_tau > 0.0
+    if lowpass:
+        q_prev = x[0:4].copy()
+        ba_prev = x[10:13].copy()
+        _lowpass_nav_step(x, aux, accel, dt / (prm.lp_tau + dt))
+    if lowpass and not at_rest and aux[AUX_TILT_VAR] <= prm.lp_max_tilt_var \
+            and _horizontal_bias_var(x, P) <= prm.lp_max_bias_var:
+        ikf_update_gravity_nav(x, P, aux[AUX_LP2:AUX_LP2 + 3], aux[AUX_LPR2:AUX_LPR2 + 9],
+                               prm.lp_r, work)
+    else:
+        ikf_update_accel(x, P, accel, prm.gravity, prm.accel_r, prm.tilt_only != 0.0, work)
     ikf_update_norm(x, P, prm.norm_r, work)
     if prm.decouple != 0.0:
         ikf_decouple_heading(x, P, work)
+    if lowpass:
+        _lowpass_nav_follow(x, aux, q_prev, ba_prev)
     # --- EASR on the IKF attitude
     roll, pitch, psi_ikf, active, _ = easr_euler_scalar(x[0], x[1], x[2], x[3], prm.easr_th)
     if active:
@@ -715,6 +857,7 @@ def _filter_step(x, P, h, Ph, aux, det, mbuf, work, prm, mag_off, mag_w, t, gyro
                 prm.sig_pert)
     hkf_update_ikf(h, Ph, aux[AUX_IKF_HEADING_UNWRAPPED], aux[AUX_PSI_REF], prm.r_ikf, work)
     tilt_var = _tilt_var(x, P)
+    aux[AUX_TILT_VAR] = tilt_var
     z = math.nan
     if mag_ok and not interf:
         if interf_prev:
@@ -1097,6 +1240,12 @@ class _Core:
         a[AUX_ACCEL_MEAN:AUX_ACCEL_MEAN + 3] = init.accel_mean
         a[AUX_ACCEL_VAR:AUX_ACCEL_VAR + 3] = init.accel_var
         a[AUX_FNORM] = float(np.linalg.norm(accel, axis=1).mean())
+        a[AUX_TILT_VAR] = math.inf  # until the first step has computed it
+        f0_ned = quat_rotate(init.quat_wxyz, init.accel_mean)
+        r0 = quat_to_rotmat(init.quat_wxyz).ravel()
+        for lp_f, lp_r in ((AUX_LP1, AUX_LPR1), (AUX_LP2, AUX_LPR2)):
+            a[lp_f:lp_f + 3] = f0_ned
+            a[lp_r:lp_r + 9] = r0
         if t.size > 1:
             dt = float(np.median(np.diff(t)))
             gj = np.diff(gyro, axis=0) / dt
@@ -1153,8 +1302,16 @@ class AttitudeFilter:
         b = np.asarray(hard_iron_frd_T, float).reshape(3)
         w = np.asarray(soft_iron_correction, float).reshape(3, 3)
         self._change(mag_hard_iron_frd_T=tuple(b), mag_soft_iron_correction=tuple(w.ravel()))
-        self._core.mag_off[:] = b
-        self._core.mag_w[:] = w
+        c = self._core
+        changed = not (np.array_equal(c.mag_off, b) and np.array_equal(c.mag_w, w))
+        c.mag_off[:] = b
+        c.mag_w[:] = w
+        if changed and self._initialised:
+            # the magnetic heading the HKF converged to has moved: its IKF-heading bias is
+            # uncertain again (else the χ² gate holds the corrected heading out until the
+            # gate timeout), and the magnetic perturbation state restarts
+            c.Ph[2, 2] += (self.settings.mag_recalibration_sigma_deg * DEG) ** 2
+            hkf_reset_perturbation(c.h, c.Ph, self.settings.mag_perturbation_sigma_deg * DEG)
         if reference_field_T is not None or reference_dip_deg is not None:
             p = self.settings
             self.set_reference(p.declination_deg, p.reference_field_T if reference_field_T

@@ -40,6 +40,7 @@ __all__ = [
     "ikf_predict",
     "ikf_propagate_quat",
     "ikf_update_accel",
+    "ikf_update_gravity_nav",
     "ikf_update_gyro",
     "ikf_update_norm",
     "ikf_update_rate",
@@ -324,6 +325,61 @@ def ikf_update_accel(x, P, accel_frd_mps2, gravity_mps2, r_accel, tilt_only, wor
             s = _scalar_update_tilt_only(x, P, idx, hv, 6, innov, r_accel, work)
         else:
             s = _scalar_update(x, P, idx, hv, 6, innov, r_accel, work)
+        if s > 0.0:
+            nis += innov * innov / s
+    return nis
+
+
+@numba.njit(cache=True)
+def ikf_update_gravity_nav(x, P, f_ned_mps2, r_b2n_lp, r, work):
+    """Low-passed navigation-frame specific force (our addition, the idea of VQF's tilt
+    correction): ``f̄ⁿ`` = low-pass of ``R_b2n(q̂)(f − b̂_a)``, in which the periodic gait
+    accelerations (the lever arm of a swinging thigh, rectified in the body frame) average out
+    and gravity is left. Pseudo-measurement: the horizontal components of
+    ``R_b2n(q)·f̄ᵇ − R̄·(b_a − b̂_a)`` are zero, with ``f̄ᵇ = R_n2b(q̂)·f̄ⁿ`` held fixed and ``R̄``
+    (``r_b2n_lp``, 3×3 row-major) the same low-pass of ``R_b2n`` — the accelerometer bias is
+    observable as the walker turns (the tilt error stays put in NED, the bias turns with the
+    body). One scalar update for north and one for east, relinearised in turn, the quaternion
+    gain projected off the heading (tilt only). Returns Σ innov²/S."""
+    idx = np.empty(7, dtype=np.int64)
+    hv = np.empty(7)
+    for i in range(4):
+        idx[i] = i
+    for i in range(3):
+        idx[4 + i] = BA0 + i
+    qw, qx, qy, qz = x[0], x[1], x[2], x[3]
+    # f̄ᵇ = R_n2b(q̂)·f̄ⁿ (R_n2b = R_b2nᵀ)
+    v0 = ((1.0 - 2.0 * (qy * qy + qz * qz)) * f_ned_mps2[0] + 2.0 * (qx * qy + qw * qz)
+          * f_ned_mps2[1] + 2.0 * (qx * qz - qw * qy) * f_ned_mps2[2])
+    v1 = (2.0 * (qx * qy - qw * qz) * f_ned_mps2[0] + (1.0 - 2.0 * (qx * qx + qz * qz))
+          * f_ned_mps2[1] + 2.0 * (qy * qz + qw * qx) * f_ned_mps2[2])
+    v2 = (2.0 * (qx * qz + qw * qy) * f_ned_mps2[0] + 2.0 * (qy * qz - qw * qx)
+          * f_ned_mps2[1] + (1.0 - 2.0 * (qx * qx + qy * qy)) * f_ned_mps2[2])
+    b0, b1, b2 = x[BA0], x[BA0 + 1], x[BA0 + 2]
+    nis = 0.0
+    for j in range(2):
+        qw, qx, qy, qz = x[0], x[1], x[2], x[3]
+        if j == 0:  # north row of R_b2n(q)·v and its q-derivatives
+            h = ((1.0 - 2.0 * (qy * qy + qz * qz)) * v0 + 2.0 * (qx * qy - qw * qz) * v1
+                 + 2.0 * (qx * qz + qw * qy) * v2)
+            hv[0] = -2.0 * qz * v1 + 2.0 * qy * v2
+            hv[1] = 2.0 * qy * v1 + 2.0 * qz * v2
+            hv[2] = -4.0 * qy * v0 + 2.0 * qx * v1 + 2.0 * qw * v2
+            hv[3] = -4.0 * qz * v0 - 2.0 * qw * v1 + 2.0 * qx * v2
+        else:  # east row
+            h = (2.0 * (qx * qy + qw * qz) * v0 + (1.0 - 2.0 * (qx * qx + qz * qz)) * v1
+                 + 2.0 * (qy * qz - qw * qx) * v2)
+            hv[0] = 2.0 * qz * v0 - 2.0 * qx * v2
+            hv[1] = 2.0 * qy * v0 - 4.0 * qx * v1 - 2.0 * qw * v2
+            hv[2] = 2.0 * qx * v0 + 2.0 * qz * v2
+            hv[3] = 2.0 * qw * v0 - 4.0 * qz * v1 + 2.0 * qy * v2
+        for i in range(3):
+            hv[4 + i] = -r_b2n_lp[3 * j + i]
+        # the bias changed by the first (north) update: its effect on the east row
+        h -= (r_b2n_lp[3 * j] * (x[BA0] - b0) + r_b2n_lp[3 * j + 1] * (x[BA0 + 1] - b1)
+              + r_b2n_lp[3 * j + 2] * (x[BA0 + 2] - b2))
+        innov = -h
+        s = _scalar_update_tilt_only(x, P, idx, hv, 7, innov, r, work)
         if s > 0.0:
             nis += innov * innov / s
     return nis
