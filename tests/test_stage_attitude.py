@@ -157,17 +157,20 @@ def test_heading_sources_logged_with_the_contract(pocket_run):
 
 def test_filter_accuracy_and_gyro_drift(pocket_run):
     data, _ = pocket_run
-    # regression bounds of this seed (measured 2.2° / +2.1° / 3.6°; issue 5 targets are
+    # regression bounds of this seed (measured 0.5° / +0.4° / 1.3° since the low-passed
+    # accelerometer update, 2.2° / +2.1° / 3.6° before; issue 5 targets are
     # reported by benchmarks/report_attitude.py)
-    assert _metric(data, "filter_rmse_deg") < 3.0
-    assert abs(_metric(data, "filter_mean_deg")) < 3.0
-    assert _metric(data, "filter_p99_deg") < 8.0
+    assert _metric(data, "filter_rmse_deg") < 1.5
+    assert abs(_metric(data, "filter_mean_deg")) < 1.0
+    assert _metric(data, "filter_p99_deg") < 4.0
     # gyro-only drift visible (measured 4.3°/min), the filter far better than gyro-only and
     # than the magnetometer
     assert _metric(data, "gyro_drift_deg_per_min") > 1.0
     assert _metric(data, "gyro_rmse_deg") > 2.0 * _metric(data, "filter_rmse_deg")
     assert _metric(data, "mag_rmse_deg") > 2.0 * _metric(data, "filter_rmse_deg")
-    assert 0.5 <= _metric(data, "filter_normalised_error_rms") <= 2.0
+    # pessimistic on this clean 3-min walk (0.33: the error is 0.5°, the σ the modelled 1.5°
+    # magnetic perturbation's); the issue's [0.5, 2] is judged on the 13-min pocket walks
+    assert 0.25 <= _metric(data, "filter_normalised_error_rms") <= 2.0
     # metrics against the logged series agree with an independent evaluation of the .rrd
     from navscope.checks import Evaluator
 

@@ -26,8 +26,19 @@ heading is kept uncorrelated with the other IKF states (a zero-rate update at a 
 turned it by up to 74°); a magnetic heading that fails the χ² gate, or whose field azimuth in
 the IKF frame turns faster than the gyro allows, stays rejected until the low-passed innovation
 is small again (a rotation-only disturbance otherwise captured the heading); a user-acceleration
-σ floor in motion (the lever-arm accelerations of a pocket pulled the tilt); the output σ adds
-the EASR heading's sensitivity to the tilt error.
+σ floor in motion (the lever-arm accelerations of a pocket pulled the tilt); in motion, the
+accelerometer observes the tilt and its own bias through the navigation-frame low-pass of the
+specific force (``accel_lowpass_tau_s``; the per-sample update of eq. 4.16 at rest, for
+vehicles and until the tilt and horizontal gyro biases have converged); the output σ adds the
+EASR heading's sensitivity to the tilt error.
+
+Known limit of the EASR definition (frames.easr_euler_scalar, eq. 3.18): for |roll| > 90° the
+virtual rotation ``θ' = −(θ − sign θ·θ_th)`` about the body y axis *raises* the pitch (virtual
+pitch 2θ − θ_th), which reaches 90° at θ = (90° + θ_th)/2 = 75°: there the heading moves by up
+to 30–50° per degree of tilt, for the truth as for every estimate (a device upside down in a
+pocket, x up along the thigh). Any heading function of the attitude has such a place (there is
+no continuous heading on SO(3)); flipping θ' with the roll moves it to the vertical, which
+every thigh-mounted device crosses at each stride, so the thesis's rule is kept.
 """
 
 from __future__ import annotations
@@ -86,6 +97,7 @@ __all__ = [
     "gyro_only_heading_deg",
     "run_attitude_filter",
     "settings_fields",
+    "heading_tilt_gain",
     "vehicle_settings",
 ]
 
@@ -244,8 +256,8 @@ class Settings:
     """The output heading σ adds ``factor × |∂ψ/∂tilt| × σ_tilt`` (EASR heading sensitivity to
     the IKF tilt error, large near the EASR threshold). The factor allows for the IKF tilt σ
     being optimistic in a pocket (0.25–0.3° claimed vs 0.7–1.0° RMS in simulated walks; 2 gives
-    a normalised heading error RMS of 0.58–1.31 on eight pocket-walk seeds, 3 gave 0.58–1.00
-    with the per-sample accelerometer update)."""
+    a normalised heading error RMS of 0.58–1.31 on eight 13-min pocket-walk seeds, 3 gave
+    0.58–1.00 with the per-sample accelerometer update; the vehicle preset keeps 3)."""
     ikf_decouple_heading: bool = True
     """Keep the IKF heading uncorrelated with the other IKF states (see
     :func:`estimators.attitude.ikf.ikf_decouple_heading`)."""
@@ -257,11 +269,11 @@ class Settings:
     the IKF covariance and a motion term are added."""
     mag_motion_noise_deg_per_mps2: float = 1.0
     """Extra magnetic-heading σ per m/s² of user-acceleration σ (tilt transients in motion)."""
-    mag_perturbation_sigma_deg: float = 0.75
+    mag_perturbation_sigma_deg: float = 1.5
     """Steady-state σ of the magnetic perturbation I (residual calibration, local anomalies).
-    1.5 made the heading σ pessimistic once the low-passed tilt update had cut the error
-    (normalised heading error RMS 0.48 on a clean 3-min pocket walk); 0.75 gives 0.65 there
-    and 1.05–1.56 over eight 13-min pocket-walk seeds, with the same accuracy."""
+    It dominates the heading σ of a clean walk (normalised error RMS ≈ 0.4–0.5 on 3-min pocket
+    walks, 0.6–1.3 on 13-min ones); 0.75 would centre it but let the hand-held walk of seed 5
+    lock 68° off (8.6° RMS with 1.5)."""
     mag_perturbation_tau_s: float = 20.0
     mag_gate_sigma: float = 4.0
     """χ² gate on the normalised magnetic innovation (catches disturbances that keep magnitude
@@ -322,10 +334,10 @@ def vehicle_settings(**overrides) -> Settings:
     """Preset for a land vehicle: σ of the user acceleration also from the specific-force norm
     (sustained accelerations with little jerk) — halves the heading RMS in simulated drives;
     the per-sample accelerometer update (a car's accelerations do not average out over
-    seconds) with the bias, perturbation and σ values tuned with it on drives."""
+    seconds) with the bias-noise and σ values tuned with it on drives."""
     return Settings(**{"accel_norm_gain": 2.0, "accel_lowpass_tau_s": 0.0,
-                       "gyro_bias_motion_noise_factor": 0.1, "mag_perturbation_sigma_deg": 1.5,
-                       "heading_sigma_tilt_factor": 3.0, **overrides})
+                       "gyro_bias_motion_noise_factor": 0.1, "heading_sigma_tilt_factor": 3.0,
+                       **overrides})
 
 
 class _Params(NamedTuple):
@@ -574,6 +586,26 @@ def _heading_tilt_gain2(qw, qx, qy, qz, easr_th, psi):
         g = ((psi2 - psi + math.pi) % (2.0 * math.pi) - math.pi) / d
         tot += g * g
     return tot
+
+
+@numba.njit(cache=True)
+def _tilt_gain_batch(q, easr_th, out):
+    for k in range(q.shape[0]):
+        _, _, psi, _, _ = easr_euler_scalar(q[k, 0], q[k, 1], q[k, 2], q[k, 3], easr_th)
+        out[k] = math.sqrt(_heading_tilt_gain2(q[k, 0], q[k, 1], q[k, 2], q[k, 3], easr_th, psi))
+
+
+def heading_tilt_gain(quat_wxyz, threshold_deg: float = EASR_THRESHOLD_DEG) -> np.ndarray:
+    """Sensitivity of the EASR device heading to the tilt, per attitude (N, 4 body FRD → NED):
+    the root-sum-square of ``∂ψ/∂δ`` for small rotations δ about NED north and east (degrees of
+    heading per degree of tilt). ≈ 1.7 at the EASR virtual pitch of 60°, tens near the
+    singularity of the definition (module docstring): every heading estimate with a tilt error
+    δ errs by about this × δ there."""
+    q = np.ascontiguousarray(np.asarray(quat_wxyz, float).reshape(-1, 4))
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    out = np.empty(len(q))
+    _tilt_gain_batch(q, math.radians(threshold_deg), out)
+    return out
 
 
 @numba.njit(cache=True)

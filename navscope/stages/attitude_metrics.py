@@ -17,6 +17,13 @@ The truth heading is recomputed from ``/truth/state`` quaternions with the attit
   ``mag_rmse_disturbed_deg``, ``filter_rmse_disturbed_deg``, ``filter_max_disturbed_deg`` and the
   same with ``_rotation_`` for rotation-only disturbances, when there are any.
 
+* ``truth_tilt_gain_p95``, ``truth_tilt_gain_above_5_fraction``: the sensitivity of the EASR
+  heading to the tilt along the true attitude (:func:`estimators.attitude.filter.
+  heading_tilt_gain`, degrees of heading per degree of tilt; every 10th truth sample after the
+  alignment): its 95th percentile and the fraction of the time above 5. A heading error of
+  a few degrees at 1° of tilt error is then the definition's, not the filter's (the EASR rule
+  of eq. 3.18 is near-singular for a device upside down at |pitch| ≈ 75°).
+
 * ``easr_dr_error_ratio`` (thesis Fig. 4.28; when ``/truth/state`` has ``vel_ned_mps`` and
   ``pos_enu_m`` and the attitude product its ``quat_wxyz_frd2ned``): dead reckoning on the true
   travelled distance with the raw-Euler heading of the filter attitude and with its EASR heading,
@@ -36,6 +43,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from estimators.attitude.filter import heading_tilt_gain
 from estimators.frames import device_heading_deg, wrap_deg
 from navscope.pipeline import Block
 
@@ -139,6 +147,11 @@ def score(att: dict, truth_cols: dict, truth_events, start_ns: int, alignment_s:
         out[f"{name}_mean_deg"] = mean
         out[f"{name}_p99_deg"] = p99
         out[f"{name}_max_deg"] = mx
+    late = np.flatnonzero(t_truth >= start_ns + int(alignment_s * 1e9))[::10]
+    if late.size:
+        gain = heading_tilt_gain(q[has_q][late], att["easr_threshold_deg"])
+        out["truth_tilt_gain_p95"] = float(np.percentile(gain, 95))
+        out["truth_tilt_gain_above_5_fraction"] = float(np.mean(gain > 5.0))
     if "gyro" in errors:
         e = errors["gyro"]
         ok = np.isfinite(e)
