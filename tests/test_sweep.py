@@ -283,7 +283,7 @@ def test_ready_made_specs_load():
     from navscope import datasets
 
     for name in ("fig_2_21_acquisition.toml", "fig_4_7_baro_lsq.toml", "acceptance.toml",
-                 "hybrid_indoor_walk.toml"):
+                 "hybrid_indoor_walk.toml", "pedestrian.toml"):
         spec = load_spec(datasets.path(f"sweeps/{name}"))
         assert spec.points
     acceptance = load_spec(datasets.path("sweeps/acceptance.toml"))
@@ -292,6 +292,9 @@ def test_ready_made_specs_load():
     assert {p.target for p in acceptance.points} == set(NAMES)
     assert {p.seed for p in acceptance.points} == set(range(50))
     assert acceptance.targets
+    walking = load_spec(datasets.path("sweeps/pedestrian.toml"))  # a subset of the acceptance
+    assert {p.case for p in walking.points} < {p.case for p in acceptance.points}
+    assert {p.seed for p in walking.points} == set(range(20))
 
 
 def test_experiments_reproduce_the_thesis_trends():

@@ -513,7 +513,8 @@ AUX_LP2 = 42  # 42..44 second stage
 AUX_LPR1 = 45  # 45..53 the same low-pass of R_b2n (row-major), first stage
 AUX_LPR2 = 54  # 54..62 second stage
 AUX_TILT_VAR = 63  # IKF tilt variance of the previous sample (rad²)
-AUX_SIZE = 64
+AUX_SCRATCH = 64  # 64..79 scratch of the low-pass (rotation matrix, attitude and bias before)
+AUX_SIZE = 80
 
 # output layout (float64 per sample)
 OUT_HEADING = 0
@@ -639,55 +640,56 @@ def _horizontal_bias_var(x, P):
 
 
 @numba.njit(cache=True)
-def _lowpass_nav_step(x, aux, accel, alpha):
+def _rotmat_b2n(qw, qx, qy, qz, r):
+    """``r`` (9,) ← ``R_b2n(q)`` row-major."""
+    r[0] = 1.0 - 2.0 * (qy * qy + qz * qz)
+    r[1] = 2.0 * (qx * qy - qw * qz)
+    r[2] = 2.0 * (qx * qz + qw * qy)
+    r[3] = 2.0 * (qx * qy + qw * qz)
+    r[4] = 1.0 - 2.0 * (qx * qx + qz * qz)
+    r[5] = 2.0 * (qy * qz - qw * qx)
+    r[6] = 2.0 * (qx * qz - qw * qy)
+    r[7] = 2.0 * (qy * qz + qw * qx)
+    r[8] = 1.0 - 2.0 * (qx * qx + qy * qy)
+
+
+@numba.njit(cache=True)
+def _lowpass_nav_step(x, aux, accel, alpha, r):
     """One step of the two cascaded first-order low-passes (gain ``alpha``) of
-    ``R_b2n(q̂)(f − b̂_a)`` and of ``R_b2n(q̂)`` (:func:`ikf_update_gravity_nav`)."""
-    fb = np.empty(3)
+    ``R_b2n(q̂)(f − b̂_a)`` and of ``R_b2n(q̂)`` (:func:`ikf_update_gravity_nav`); ``r`` (9,)
+    is scratch."""
+    _rotmat_b2n(x[0], x[1], x[2], x[3], r)
+    f0, f1, f2 = accel[0] - x[10], accel[1] - x[11], accel[2] - x[12]
+    for k in range(9):
+        aux[AUX_LPR1 + k] += alpha * (r[k] - aux[AUX_LPR1 + k])
+        aux[AUX_LPR2 + k] += alpha * (aux[AUX_LPR1 + k] - aux[AUX_LPR2 + k])
     for i in range(3):
-        fb[i] = accel[i] - x[10 + i]
-    fn = _rotate_b2n(x[0], x[1], x[2], x[3], fb)
-    e = np.zeros(3)
-    for c in range(3):  # column c of R_b2n = R_b2n·e_c
-        e[c] = 1.0
-        col = _rotate_b2n(x[0], x[1], x[2], x[3], e)
-        e[c] = 0.0
-        for r in range(3):
-            k = 3 * r + c
-            aux[AUX_LPR1 + k] += alpha * (col[r] - aux[AUX_LPR1 + k])
-            aux[AUX_LPR2 + k] += alpha * (aux[AUX_LPR1 + k] - aux[AUX_LPR2 + k])
-    for i in range(3):
-        aux[AUX_LP1 + i] += alpha * (fn[i] - aux[AUX_LP1 + i])
+        fn = r[3 * i] * f0 + r[3 * i + 1] * f1 + r[3 * i + 2] * f2
+        aux[AUX_LP1 + i] += alpha * (fn - aux[AUX_LP1 + i])
         aux[AUX_LP2 + i] += alpha * (aux[AUX_LP1 + i] - aux[AUX_LP2 + i])
 
 
 @numba.njit(cache=True)
-def _lowpass_nav_follow(x, aux, q_before, ba_before):
+def _lowpass_nav_follow(x, aux, q_before, ba_before, r):
     """Keep the low-passes consistent with this sample's corrections: the attitude correction
     ``Δ = q ∘ q_before*`` turns every NED vector (the specific force and the columns of R̄),
-    and a bias change ``δb`` removes ``R̄·δb`` from the low-passed specific force."""
+    and a bias change ``δb`` removes ``R̄·δb`` from the low-passed specific force; ``r`` (9,)
+    is scratch."""
     aw, ax, ay, az = x[0], x[1], x[2], x[3]
     bw, bx, by, bz = q_before[0], -q_before[1], -q_before[2], -q_before[3]
-    dw = aw * bw - ax * bx - ay * by - az * bz
-    dx = aw * bx + ax * bw + ay * bz - az * by
-    dy = aw * by - ax * bz + ay * bw + az * bx
-    dz = aw * bz + ax * by - ay * bx + az * bw
-    db = np.empty(3)
-    for i in range(3):
-        db[i] = x[10 + i] - ba_before[i]
-    v = np.empty(3)
+    _rotmat_b2n(aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw, r)
+    d0, d1, d2 = x[10] - ba_before[0], x[11] - ba_before[1], x[12] - ba_before[2]
     for f_at, r_at in ((AUX_LP1, AUX_LPR1), (AUX_LP2, AUX_LPR2)):
-        for r in range(3):
-            v[r] = aux[f_at + r] - (aux[r_at + 3 * r] * db[0] + aux[r_at + 3 * r + 1] * db[1]
-                                    + aux[r_at + 3 * r + 2] * db[2])
-        out = _rotate_b2n(dw, dx, dy, dz, v)
-        for r in range(3):
-            aux[f_at + r] = out[r]
+        v0 = aux[f_at] - (aux[r_at] * d0 + aux[r_at + 1] * d1 + aux[r_at + 2] * d2)
+        v1 = aux[f_at + 1] - (aux[r_at + 3] * d0 + aux[r_at + 4] * d1 + aux[r_at + 5] * d2)
+        v2 = aux[f_at + 2] - (aux[r_at + 6] * d0 + aux[r_at + 7] * d1 + aux[r_at + 8] * d2)
+        for i in range(3):
+            aux[f_at + i] = r[3 * i] * v0 + r[3 * i + 1] * v1 + r[3 * i + 2] * v2
         for c in range(3):
-            for r in range(3):
-                v[r] = aux[r_at + 3 * r + c]
-            out = _rotate_b2n(dw, dx, dy, dz, v)
-            for r in range(3):
-                aux[r_at + 3 * r + c] = out[r]
+            v0, v1, v2 = aux[r_at + c], aux[r_at + 3 + c], aux[r_at + 6 + c]
+            for i in range(3):
+                aux[r_at + 3 * i + c] = r[3 * i] * v0 + r[3 * i + 1] * v1 + r[3 * i + 2] * v2
 
 
 @numba.njit(cache=True)
@@ -818,10 +820,13 @@ def _filter_step(x, P, h, Ph, aux, det, mbuf, work, prm, mag_off, mag_w, t, gyro
                 flags |= FLAG_MAG_RATES_USED
     ikf_propagate_quat(x, P, dt, prm.quat_q, work)
     lowpass = prm.lp_tau > 0.0
+    lp_scratch = aux[AUX_SCRATCH:AUX_SCRATCH + 16]
     if lowpass:
-        q_prev = x[0:4].copy()
-        ba_prev = x[10:13].copy()
-        _lowpass_nav_step(x, aux, accel, dt / (prm.lp_tau + dt))
+        for i in range(4):
+            lp_scratch[9 + i] = x[i]
+        for i in range(3):
+            lp_scratch[13 + i] = x[10 + i]
+        _lowpass_nav_step(x, aux, accel, dt / (prm.lp_tau + dt), lp_scratch)
     if lowpass and not at_rest and aux[AUX_TILT_VAR] <= prm.lp_max_tilt_var \
             and _horizontal_bias_var(x, P) <= prm.lp_max_bias_var:
         ikf_update_gravity_nav(x, P, aux[AUX_LP2:AUX_LP2 + 3], aux[AUX_LPR2:AUX_LPR2 + 9],
@@ -832,7 +837,7 @@ def _filter_step(x, P, h, Ph, aux, det, mbuf, work, prm, mag_off, mag_w, t, gyro
     if prm.decouple != 0.0:
         ikf_decouple_heading(x, P, work)
     if lowpass:
-        _lowpass_nav_follow(x, aux, q_prev, ba_prev)
+        _lowpass_nav_follow(x, aux, lp_scratch[9:13], lp_scratch[13:16], lp_scratch)
     # --- EASR on the IKF attitude
     roll, pitch, psi_ikf, active, _ = easr_euler_scalar(x[0], x[1], x[2], x[3], prm.easr_th)
     if active:
