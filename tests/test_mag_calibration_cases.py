@@ -55,7 +55,7 @@ def test_reference_from_spp_and_implausible_soft_iron_rejected(handheld):
 def test_with_the_soft_iron_forced_the_heading_fails(handheld):
     """The same run with the plausibility bound disabled reproduces the failure it guards."""
     _, sink = run(handheld, {"attitude": {"soft_iron_max_deviation": 1e9}})
-    # (29.6° since the low-passed tilt update; ≥ 2× the bound the calibrated run meets)
+    # (about 30° since the low-passed tilt update: ≥ 2× the bound the calibrated run meets)
     assert sink.metrics["/metrics/pns/walking_direction_error_mean_deg"] > 20.0
 
 

@@ -157,7 +157,7 @@ def test_heading_sources_logged_with_the_contract(pocket_run):
 
 def test_filter_accuracy_and_gyro_drift(pocket_run):
     data, _ = pocket_run
-    # regression bounds of this seed (measured 0.5° / +0.4° / 1.3° since the low-passed
+    # regression bounds of this seed (measured 0.5° / +0.3° / 1.2° since the low-passed
     # accelerometer update, 2.2° / +2.1° / 3.6° before; issue 5 targets are
     # reported by benchmarks/report_attitude.py)
     assert _metric(data, "filter_rmse_deg") < 1.5

@@ -95,9 +95,9 @@ __all__ = [
     "Settings",
     "State",
     "gyro_only_heading_deg",
+    "heading_tilt_gain",
     "run_attitude_filter",
     "settings_fields",
-    "heading_tilt_gain",
     "vehicle_settings",
 ]
 
@@ -606,19 +606,6 @@ def heading_tilt_gain(quat_wxyz, threshold_deg: float = EASR_THRESHOLD_DEG) -> n
     q = q / np.linalg.norm(q, axis=1, keepdims=True)
     out = np.empty(len(q))
     _tilt_gain_batch(q, math.radians(threshold_deg), out)
-    return out
-
-
-@numba.njit(cache=True)
-def _rotate_b2n(qw, qx, qy, qz, v):
-    """``R_b2n(q)·v`` (q body→NED, w first)."""
-    out = np.empty(3)
-    out[0] = ((1.0 - 2.0 * (qy * qy + qz * qz)) * v[0] + 2.0 * (qx * qy - qw * qz) * v[1]
-              + 2.0 * (qx * qz + qw * qy) * v[2])
-    out[1] = (2.0 * (qx * qy + qw * qz) * v[0] + (1.0 - 2.0 * (qx * qx + qz * qz)) * v[1]
-              + 2.0 * (qy * qz - qw * qx) * v[2])
-    out[2] = (2.0 * (qx * qz - qw * qy) * v[0] + 2.0 * (qy * qz + qw * qx) * v[1]
-              + (1.0 - 2.0 * (qx * qx + qy * qy)) * v[2])
     return out
 
 
