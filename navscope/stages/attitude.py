@@ -479,7 +479,7 @@ def turn_on_gyro_bias(t_s, gyro_frd_radps, accel_frd_mps2, res: af.AttitudeResul
     (up to 10 s, :func:`estimate_static_gyro_bias`), else the filter's own start estimate. The
     filter initialises on its 2 s window, whose mean errs by ≈ 0.07 °/s (1 °/s per-sample noise
     over 200 samples): ≈ 4 °/min of heading drift on the vertical axis per σ, more than the
-    in-run bias the gyro heading is there to show (pocket-walk seed 3: 12.8 °/min; 2.6 °/min
+    in-run bias the gyro heading is there to show (pocket-walk seed 3: 12.8 °/min; 2.5 °/min
     with the 10 s of rest)."""
     if res.static_init:
         rest = estimate_static_gyro_bias(t_s, gyro_frd_radps, accel_frd_mps2)
