@@ -285,14 +285,13 @@ def test_gyro_heading_removes_the_turn_on_bias_of_the_whole_rest(seed):
     filter's 2 s initialisation window: closer to the true turn-on bias (the in-run drift is
     what the gyro heading is there to show)."""
     from estimators.attitude import filter as af
-    from navscope.stages.attitude import turn_on_gyro_bias
 
     _, imu, mag, _ = simulate("pocket", 40.0, seed=seed)
     t = imu.time_s
     res = af.run_attitude_filter(t, imu.gyro_frd_radps, imu.accel_frd_mps2, mag.mag_frd_T)
     assert res.static_init
     b_true = (imu.gyro_bias_frd_radps + imu.gyro_gsens_frd_radps)[t < 9.0].mean(axis=0)
-    b_rest = turn_on_gyro_bias(t, imu.gyro_frd_radps, imu.accel_frd_mps2, res)
+    b_rest = af.turn_on_gyro_bias(t, imu.gyro_frd_radps, imu.accel_frd_mps2, res)
     err_rest = np.degrees(np.linalg.norm(b_rest - b_true))
     err_init = np.degrees(np.linalg.norm(res.static_gyro_bias_frd_radps - b_true))
     assert err_rest < 0.1  # °/s: 10 s of 1 °/s per-sample noise, three axes

@@ -77,7 +77,7 @@ from estimators.attitude.ikf import (
 )
 from estimators.attitude.leveling import initial_attitude_quat
 from estimators.attitude.magcal import DETECTOR_STATE_SIZE, interference_step
-from estimators.attitude.strapdown import integrate_gyro
+from estimators.attitude.strapdown import estimate_static_gyro_bias, integrate_gyro
 from estimators.frames import (
     EASR_THRESHOLD_DEG,
     device_heading_deg,
@@ -95,9 +95,11 @@ __all__ = [
     "Settings",
     "State",
     "gyro_only_heading_deg",
+    "gyro_only_quat",
     "heading_tilt_gain",
     "run_attitude_filter",
     "settings_fields",
+    "turn_on_gyro_bias",
     "vehicle_settings",
 ]
 
@@ -1463,18 +1465,45 @@ def run_attitude_filter(
     )
 
 
-def gyro_only_heading_deg(
-    t_s, gyro_frd_radps, result: AttitudeResult, threshold_deg: float | None = None
-) -> np.ndarray:
-    """The ``gyro`` heading source (DESIGN.md): strapdown from the filter's initial attitude and
-    time, with the turn-on bias removed when the recording started at rest; NaN before."""
+def turn_on_gyro_bias(t_s, gyro_frd_radps, accel_frd_mps2, result: AttitudeResult):
+    """The turn-on gyro bias (rad/s, FRD) the ``gyro`` heading removes (DESIGN.md: "when the
+    recording starts at rest, as the thesis did"): the mean rate over the whole initial rest
+    (up to 10 s, :func:`~estimators.attitude.strapdown.estimate_static_gyro_bias`), else the
+    filter's own start estimate. The filter initialises on its 2 s window, whose mean errs by
+    ≈ 0.07 °/s (1 °/s per-sample noise over 200 samples): ≈ 4 °/min of heading drift on the
+    vertical axis per σ, more than the in-run bias the gyro heading is there to show
+    (pocket-walk seed 3: 12.8 °/min; 2.5 °/min with the 10 s of rest)."""
+    if result.static_init and accel_frd_mps2 is not None:
+        rest = estimate_static_gyro_bias(t_s, gyro_frd_radps, accel_frd_mps2)
+        if rest is not None:
+            return rest.gyro_bias_frd_radps
+    return result.static_gyro_bias_frd_radps
+
+
+def gyro_only_quat(t_s, gyro_frd_radps, result: AttitudeResult,
+                   accel_frd_mps2=None) -> np.ndarray:
+    """The ``gyro`` source's attitude (N, 4) body FRD → NED: strapdown from the filter's initial
+    attitude and time, the turn-on bias removed (:func:`turn_on_gyro_bias`; without
+    ``accel_frd_mps2`` the filter's start estimate); NaN before."""
     t = np.asarray(t_s, dtype=float)
     k0 = result.init_index
-    q = integrate_gyro(t[k0:], gyro_frd_radps[k0:], result.init_quat_wxyz,
-                       result.static_gyro_bias_frd_radps)
-    out = np.full(t.size, np.nan)
-    th = EASR_THRESHOLD_DEG if threshold_deg is None else threshold_deg
-    out[k0:] = device_heading_deg(q, th)
+    q = np.full((t.size, 4), np.nan)
+    q[k0:] = integrate_gyro(t[k0:], gyro_frd_radps[k0:], result.init_quat_wxyz,
+                            turn_on_gyro_bias(t, gyro_frd_radps, accel_frd_mps2, result))
+    return q
+
+
+def gyro_only_heading_deg(
+    t_s, gyro_frd_radps, result: AttitudeResult, threshold_deg: float | None = None,
+    accel_frd_mps2=None,
+) -> np.ndarray:
+    """The ``gyro`` heading source (DESIGN.md) in degrees, [−180, 180): the EASR heading of
+    :func:`gyro_only_quat`; NaN before."""
+    q = gyro_only_quat(t_s, gyro_frd_radps, result, accel_frd_mps2)
+    out = np.full(len(q), np.nan)
+    k0 = result.init_index
+    out[k0:] = device_heading_deg(q[k0:], EASR_THRESHOLD_DEG if threshold_deg is None
+                                  else threshold_deg)
     return out
 
 

@@ -473,21 +473,6 @@ def _synthetic_init_field(t_s, gyro, accel, settings: af.Settings):
     return mag, SYNTHETIC_FIELD_T, SYNTHETIC_DIP_DEG
 
 
-def turn_on_gyro_bias(t_s, gyro_frd_radps, accel_frd_mps2, res: af.AttitudeResult):
-    """The turn-on gyro bias (rad/s, FRD) the ``gyro`` heading removes (DESIGN.md: "when the
-    recording starts at rest, as the thesis did"): the mean rate over the whole initial rest
-    (up to 10 s, :func:`estimate_static_gyro_bias`), else the filter's own start estimate. The
-    filter initialises on its 2 s window, whose mean errs by ≈ 0.07 °/s (1 °/s per-sample noise
-    over 200 samples): ≈ 4 °/min of heading drift on the vertical axis per σ, more than the
-    in-run bias the gyro heading is there to show (pocket-walk seed 3: 12.8 °/min; 2.5 °/min
-    with the 10 s of rest)."""
-    if res.static_init:
-        rest = estimate_static_gyro_bias(t_s, gyro_frd_radps, accel_frd_mps2)
-        if rest is not None:
-            return rest.gyro_bias_frd_radps
-    return res.static_gyro_bias_frd_radps
-
-
 def estimate(block: Block, s: AttitudeSettings) -> AttitudeEstimate:
     t_ns, t_s, gyro, accel, mag = imu_frd(block)
     mode, reason = detect_mode(block, s, t_s, gyro, accel)
@@ -538,11 +523,7 @@ def estimate(block: Block, s: AttitudeSettings) -> AttitudeEstimate:
     heading, quats = {}, {}
     quats["filter"] = res.quat_wxyz
     quats["ikf"] = res.ikf_quat_wxyz
-    k0 = res.init_index
-    q_gyro = np.full((len(t_s), 4), np.nan)
-    q_gyro[k0:] = integrate_gyro(t_s[k0:], gyro[k0:], res.init_quat_wxyz,
-                                 turn_on_gyro_bias(t_s, gyro, accel, res))
-    quats["gyro"] = q_gyro
+    quats["gyro"] = af.gyro_only_quat(t_s, gyro, res, accel)
     if has_mag:
         # the magnetic heading as an attitude: the IKF attitude turned about the vertical so
         # that the field lies in magnetic north (+ declination) — same EASR heading function

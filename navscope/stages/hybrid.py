@@ -414,7 +414,7 @@ class HybridStage:
         tt = np.asarray(truth["stamp_ns"], np.int64)[ok]
         tn = np.interp(t_ns, tt, enu[:, 1])
         te = np.interp(t_ns, tt, enu[:, 0])
-        if north_m is not res.north_m:  # smoothed: the forward (real-time) figures beside
+        if cov_s is not None:  # smoothed: the forward (real-time) figures beside
             fwd = np.hypot(res.north_m - tn, res.east_m - te)
             fwd = fwd[np.isfinite(fwd)]
             if fwd.size:
