@@ -59,20 +59,51 @@ def test_with_the_soft_iron_forced_the_heading_fails(handheld):
     assert sink.metrics["/metrics/pns/walking_direction_error_mean_deg"] > 20.0
 
 
-def test_vehicle_calibrates_on_a_street_corner(tmp_path):
-    """urban-drive never turns 340° in its first 5 min: the car's hard iron (25 % of the field)
-    went uncorrected and the heading kept its initial magnetic error (48° RMS on this seed); two
-    headings 90° apart observe the hard iron."""
-    path = tmp_path / "drive.mcap"
-    assert main(["simulate", "urban-drive", "-o", str(path), "--seed", "2"]) == 0
-    block = load(open_recording(path))
+@pytest.fixture(scope="module")
+def drive(tmp_path_factory):
+    path = tmp_path_factory.mktemp("drive") / "drive.mcap"
+    assert main(["simulate", "urban-drive", "-o", str(path), "--seed", "9"]) == 0
+    return path
+
+
+def _drive_heading_rmse(path, overrides):
     sink = CaptureSink()
-    Pipeline(STAGES[:6], {}).run([block], sink)
-    est = estimate(block, AttitudeSettings())
-    assert est.mode == "vehicle" and "hard iron only (turn < 340°)" in est.calibration.note
-    assert sink.metrics["/metrics/heading/filter_rmse_deg"] < 8.0
-    # the same drive when the vehicle must turn 340° too (the old rule): the error comes back
-    block = load(open_recording(path))
-    sink = CaptureSink()
-    Pipeline(STAGES[:6], {"attitude": {"vehicle_calibration_turn_deg": 340.0}}).run([block], sink)
-    assert sink.metrics["/metrics/heading/filter_rmse_deg"] > 20.0
+    Pipeline(STAGES[:6], overrides).run([load(open_recording(path))], sink)
+    return sink.metrics["/metrics/heading/filter_rmse_deg"]
+
+
+def test_vehicle_calibrates_on_the_gps_course(drive):
+    """A car never turns 340° in its first minutes and its hard iron is 25 % of the field: the
+    hard and soft iron are fitted on the GPS course of the whole drive. The calibrated field,
+    under the simulated true attitude, points to within 2° RMS of magnetic north, and the
+    heading beats the street-corner fit from a gyro-strapdown attitude (on this seed the corner
+    fit leaves a 31° heading error; measured 2.6° RMS with the course)."""
+    from estimators import frames as fr
+    from navscope.scenarios.build import Scenario
+
+    block = load(open_recording(drive))
+    est = estimate(block, AttitudeSettings(peers=False, single_gyro=False))
+    assert est.mode == "vehicle" and "GPS course" in est.calibration.note
+    sim = Scenario("urban-drive", seed=9)
+    m_ned = fr.quat_rotate(sim.device.quat_nb_wxyz, est.calibration.apply(sim.mag.mag_frd_T))
+    clean = ~sim.mag.disturbed
+    az = np.arctan2(m_ned[clean, 1], m_ned[clean, 0])
+    az_true = np.arctan2(sim.mag.field_ned_T[clean, 1], sim.mag.field_ned_T[clean, 0])
+    err = np.degrees(np.angle(np.exp(1j * (az - az_true))))
+    assert np.sqrt(np.mean(err**2)) < 2.0  # measured 1.6° (the fit uses the IKF tilt)
+    gps = _drive_heading_rmse(drive, {})
+    corner = _drive_heading_rmse(drive, {"attitude": {"vehicle_gps_calibration": False}})
+    assert gps < 3.5 and corner > 3.0 * gps
+    # the corner fit when the vehicle must turn 340° too (no fit at all): the car's hard iron
+    # stays in the field and the heading keeps its initial magnetic error
+    assert _drive_heading_rmse(drive, {"attitude": {"vehicle_calibration_turn_deg": 340.0,
+                                                    "vehicle_gps_calibration": False}}) > 20.0
+
+
+def test_vehicle_without_gps_velocity_keeps_the_corner_fit(drive):
+    """Without ``/gps/velocity`` the course calibration cannot run: the street-corner rule
+    stands (here it finds no corner) and the notes say so."""
+    block = load(open_recording(drive), [Drop.parse("/gps/velocity")])
+    est = estimate(block, AttitudeSettings(peers=False, single_gyro=False, mode="vehicle"))
+    assert "GPS course" not in est.calibration.note  # on this seed: no 85° turn in 300 s
+    assert "no GPS velocity for the course calibration: the turn fit stands" in est.notes

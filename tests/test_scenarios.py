@@ -68,6 +68,11 @@ def test_urban_drive_visibility_follows_the_thesis():
     # thesis: 7 %, 12 %, 14 %, 66.5 % of the time; segments are random, so allow spread
     assert 0.5 <= frac[3] <= 0.8 and frac[1] > 0.04 and frac[2] > 0.04 and frac[0] > 0.01
     assert not sc.fixes.valid[counts < 4].any()  # no fix with fewer than four satellites
+    # the car's dashboard disturbances (mag model, ≈ 1 per minute) happen and are in the truth
+    # events (they were silently absent while the scenario passed an empty plan list)
+    dash = [d for d in sc.mag.disturbances if d.kind == "dashboard"]
+    assert 5 <= len(dash) <= 30
+    assert sum("kind=dashboard" in e.text for e in sc.events) == 2 * len(dash)
 
 
 @pytest.mark.parametrize("argv,needle", [

@@ -337,7 +337,7 @@ def vehicle_settings(**overrides) -> Settings:
     (sustained accelerations with little jerk) — halves the heading RMS in simulated drives;
     the per-sample accelerometer update (a car's accelerations do not average out over
     seconds) with the bias-noise and σ values tuned with it on drives."""
-    return Settings(**{"accel_norm_gain": 2.0, "accel_lowpass_tau_s": 0.0,
+    return Settings(**{"accel_norm_gain": 1.0, "accel_lowpass_tau_s": 0.0,
                        "gyro_bias_motion_noise_factor": 0.1, "heading_sigma_tilt_factor": 3.0,
                        **overrides})
 

@@ -182,8 +182,9 @@ class Scenario:
         disturbances = []
         for f0, f1, count, kinds in plan.disturbances:
             disturbances += random_disturbances(f0 * dur, f1 * dur, count, s["mag"], drng, kinds)
+        # no planned disturbances: the model's own (a vehicle's dashboard disturbances)
         self.mag = simulate_mag(dev, self.wmm["field_ned_T"], s["mag"], self.rng("mag"),
-                                disturbances)
+                                disturbances or None)
         for d in self.mag.disturbances:
             self._event(d.start_s, f"magnetic disturbance start kind={d.kind} "
                                    f"strength={d.strength:.3g}")

@@ -22,6 +22,11 @@ Pipeline (nothing here reads ``/truth/*`` or simulator settings):
    dip references are the medians of the calibrated field over the calibration window; for a
    pedestrian they are the WMM values unless the calibrated field disagrees with the WMM by more
    than ``reference_mismatch_fraction`` (then learnt, with an event).
+   A vehicle then re-fits (``vehicle_gps_calibration``): a first filter pass gives the tilt,
+   the GPS course over ground the heading of every GPS epoch above
+   ``vehicle_calibration_speed_mps`` over the whole drive (:func:`gps_course_calibration`; the
+   street corner's gyro-strapdown heading drifts and covers one corner only), the references
+   are re-learnt over the drive, and the filter runs again. The filter itself never reads GPS.
 5. The filter (batch, compiled), the ``single_gyro`` design on the same data, and the optional
    peers (``imufusion`` with magnetic rejection, ``vqf``) when importable, on the same calibrated
    field.
@@ -89,6 +94,13 @@ class AttitudeSettings:
         "doc": "shortest calibration window (s from the start)"})
     soft_iron: bool = field(default=True, metadata={
         "doc": "also fit the soft iron (regularised towards identity)"})
+    vehicle_gps_calibration: bool = field(default=True, metadata={
+        "doc": "vehicle: re-fit hard and soft iron on the whole drive with the GPS course as "
+               "heading and a first filter pass's tilt, then run the filter again"})
+    vehicle_calibration_speed_mps: float = field(default=5.0, metadata={
+        "doc": "vehicle GPS calibration: GPS epochs faster than this (m/s) give the course"})
+    vehicle_calibration_min_epochs: int = field(default=60, metadata={
+        "doc": "vehicle GPS calibration: fewest usable GPS epochs (else the turn fit stands)"})
     soft_iron_max_deviation: float = field(default=0.3, metadata={
         "doc": "a soft-iron fit whose correction has a singular value outside [1/(1+d), 1+d] "
                "is implausible (a turn that leaves it unobservable): hard iron only"})
@@ -323,6 +335,87 @@ def calibrate_mag(t_s, gyro, accel, mag, ref: Reference, s: AttitudeSettings,
     return out
 
 
+FIRST_PASS_RATE_HZ = 25.0
+"""Rate of the vehicle's first filter pass (a car's attitude changes slowly; 4× cheaper)."""
+
+
+def _first_pass_tilt(t_s, gyro, accel, mag, settings: af.Settings) -> np.ndarray:
+    """The filter's IKF attitude (N, 4) on the sensors averaged down to ``FIRST_PASS_RATE_HZ``,
+    held over each averaging block (only its tilt is used)."""
+    step = _decimation(t_s, FIRST_PASS_RATE_HZ)
+    n = (len(t_s) // step) * step
+    if step == 1 or n < 4 * step:
+        return af.run_attitude_filter(t_s, gyro, accel, mag, settings).ikf_quat_wxyz
+
+    def down(x):
+        return x[:n].reshape(-1, step, *x.shape[1:]).mean(axis=1)
+
+    q = af.run_attitude_filter(down(t_s), down(gyro), down(accel), down(mag),
+                               settings).ikf_quat_wxyz
+    return np.concatenate([np.repeat(q, step, axis=0), np.repeat(q[-1:], len(t_s) - n, axis=0)])
+
+
+def gps_course_calibration(block: Block, t_ns, mag, tilt_quat_wxyz, ref: Reference,
+                           s: AttitudeSettings) -> MagCalibration:
+    """Vehicle: hard/soft iron from every GPS epoch faster than ``vehicle_calibration_speed_mps``
+    over the whole drive, the attitude of each epoch being ``tilt_quat_wxyz`` (a first filter
+    pass; only its tilt matters) turned to the GPS course over ground
+    (:func:`estimators.attitude.magcal.fit_hard_iron_with_attitude`). A constant IMU-to-car
+    azimuth only rotates the fitted field (absorbed). Unlike the turn at the start, the course
+    neither drifts nor needs a full circle, and the whole drive covers every heading; epochs whose
+    residual exceeds 3× the median (dashboard fields, GPS course errors) are dropped and the fit
+    repeated. Not ``calibrated`` (its note says why) when it cannot be done: the turn fit stands."""
+    vel = block.columns.get("/gps/velocity")
+    if vel is None or not len(vel["stamp_ns"]):
+        return MagCalibration(note="no GPS velocity for the course calibration: the turn fit "
+                                   "stands")
+    tv = np.asarray(vel["stamp_ns"], np.int64)
+    v = np.asarray(vel["vel_enu_mps"], float)
+    fast = np.isfinite(v[:, :2]).all(axis=1) & (np.hypot(v[:, 0], v[:, 1])
+                                                 > s.vehicle_calibration_speed_mps)
+    fast &= (tv >= t_ns[0]) & (tv <= t_ns[-1])
+    k = np.clip(np.searchsorted(t_ns, tv[fast]), 0, len(t_ns) - 1)
+    course = np.arctan2(v[fast, 0], v[fast, 1])  # from north, east positive (ENU → NED)
+    q = tilt_quat_wxyz[k]
+    m = mag[k]
+    ok = np.isfinite(q).all(axis=1) & np.isfinite(m).all(axis=1)
+    q, m, course = q[ok], m[ok], course[ok]
+    if len(m) < s.vehicle_calibration_min_epochs:
+        return MagCalibration(note=f"{len(m)} GPS epochs above "
+                                   f"{s.vehicle_calibration_speed_mps:g} m/s, fewer than "
+                                   f"{s.vehicle_calibration_min_epochs}: the turn fit stands")
+    yaw = np.radians(fr.device_heading_deg(q, s.easr_threshold_deg))
+    q = _yaw_rotate(q, course - yaw)
+    total = ref.total_T if np.isfinite(ref.total_T) else float(np.median(np.linalg.norm(m, axis=1)))
+    dip = ref.dip_deg if np.isfinite(ref.dip_deg) else 60.0
+    keep = np.ones(len(m), bool)
+    try:
+        for _ in range(3):
+            cal = fit_hard_iron_with_attitude(m[keep], q[keep], total, dip, soft_iron=s.soft_iron)
+            c = MagCalibration(np.asarray(cal.hard_iron_frd_T),
+                               np.asarray(cal.soft_iron_correction))
+            m_ned = fr.quat_rotate(q, c.apply(m))
+            az = np.arctan2(m_ned[:, 1], m_ned[:, 0])
+            err = np.abs(np.angle(np.exp(1j * (az - np.median(az[keep])))))
+            keep = err <= max(3.0 * np.median(err[keep]), math.radians(1.0))
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        return MagCalibration(note=f"GPS course calibration failed ({exc}): the turn fit stands")
+    sv = np.linalg.svd(c.soft_iron_correction, compute_uv=False)
+    lim = 1.0 + s.soft_iron_max_deviation
+    if sv.max() > lim or sv.min() < 1.0 / lim:
+        return MagCalibration(note=f"GPS course calibration implausible (soft-iron singular "
+                                   f"values {sv.min():.2f}–{sv.max():.2f}): the turn fit stands")
+    t_used = (t_ns[k[ok]] - t_ns[0]) / 1e9
+    c.window_s = (float(t_used[0]), float(t_used[-1]))
+    norm = np.linalg.norm(c.apply(m[keep]), axis=1)
+    c.residual_rms_T = float(np.std(norm))
+    c.calibrated = True
+    c.note = (f"magnetometer calibrated on the GPS course of {int(keep.sum())} of "
+              f"{len(m)} GPS epochs above {s.vehicle_calibration_speed_mps:g} m/s "
+              f"(course residual RMS {np.degrees(np.sqrt(np.mean(err[keep] ** 2))):.1f}°)")
+    return c
+
+
 def reference_mismatch(ref: Reference, learnt_total_T: float, learnt_dip_deg: float,
                        s: AttitudeSettings) -> bool:
     """The calibrated field disagrees with the reference (none, magnitude off by more than
@@ -332,16 +425,20 @@ def reference_mismatch(ref: Reference, learnt_total_T: float, learnt_dip_deg: fl
             or abs(learnt_dip_deg - ref.dip_deg) > 10.0)
 
 
+def learnt_field(mag_cal, quat_wxyz):
+    """Median total intensity (T) and dip (deg) of the calibrated field with an attitude."""
+    ok = np.isfinite(mag_cal).all(axis=1) & np.isfinite(quat_wxyz).all(axis=1)
+    m_ned = fr.quat_rotate(quat_wxyz[ok], mag_cal[ok])
+    dip = np.degrees(np.arctan2(m_ned[:, 2], np.hypot(m_ned[:, 0], m_ned[:, 1])))
+    return float(np.median(np.linalg.norm(mag_cal[ok], axis=1))), float(np.median(dip))
+
+
 def learnt_reference(t_s, gyro, accel, mag_cal, window_s, s: AttitudeSettings):
     """Median total intensity (T) and dip (deg) of the calibrated field over a window, with the
     levelled strapdown attitude (tilt only matters)."""
     end = max(2, int(np.searchsorted(t_s, window_s[1], side="right")))
     q, _ = _rough_attitude(t_s, gyro, accel, end)
-    m = mag_cal[:end]
-    ok = np.isfinite(m).all(axis=1)
-    m_ned = fr.quat_rotate(q[ok], m[ok])
-    dip = np.degrees(np.arctan2(m_ned[:, 2], np.hypot(m_ned[:, 0], m_ned[:, 1])))
-    return float(np.median(np.linalg.norm(m[ok], axis=1))), float(np.median(dip))
+    return learnt_field(mag_cal[:end], q)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -505,6 +602,20 @@ def estimate(block: Block, s: AttitudeSettings) -> AttitudeEstimate:
         kwargs.update(reference_field_T=total_syn, reference_dip_deg=dip_syn,
                       declination_deg=0.0)
     settings = make(**kwargs)
+    if mode == "vehicle" and has_mag and s.vehicle_gps_calibration:
+        tilt_q = _first_pass_tilt(t_s, gyro, accel, mag_in, settings)
+        gcal = gps_course_calibration(block, t_ns, mag, tilt_q, ref, s)
+        notes.append(gcal.note)
+        if gcal.calibrated:
+            cal = gcal
+            mag_cal = cal.apply(mag)
+            learnt = learnt_field(mag_cal, tilt_q)
+            notes.append(f"reference field learnt from the drive: {learnt[0] * 1e9:.0f} nT, "
+                         f"dip {learnt[1]:.1f}°")
+            kwargs.update(reference_field_T=learnt[0], reference_dip_deg=learnt[1],
+                          mag_hard_iron_frd_T=tuple(cal.hard_iron_frd_T),
+                          mag_soft_iron_correction=tuple(cal.soft_iron_correction.ravel()))
+            settings = make(**kwargs)
     # the compiled filters release the GIL: the single-gyro filter and the peers run beside
     # the main filter (2 cores)
     with ThreadPoolExecutor(2) as pool:
