@@ -225,7 +225,7 @@ class Settings:
     """User-acceleration σ from the specific-force norm: ``gain·(√(2g|Δ|) + |Δ|)`` with
     ``Δ = EMA(|f|) − g`` — sustained (low-jerk) accelerations of a vehicle. 0 for pedestrians
     (the rectified lever-arm accelerations of a pocket would then starve the tilt of gravity
-    information: 2–8° tilt error in simulation), 2 in the vehicle preset."""
+    information: 2–8° tilt error in simulation), 1 in the vehicle preset."""
     user_accel_sigma_max_mps2: float = 8.0
     motion_smoothing_s: float = 0.5
     """Time constant of the EMAs of jerk and variance used by the adaptation and rest test."""
@@ -334,9 +334,11 @@ class Settings:
 
 def vehicle_settings(**overrides) -> Settings:
     """Preset for a land vehicle: σ of the user acceleration also from the specific-force norm
-    (sustained accelerations with little jerk) — halves the heading RMS in simulated drives;
-    the per-sample accelerometer update (a car's accelerations do not average out over
-    seconds) with the bias-noise and σ values tuned with it on drives."""
+    (sustained accelerations with little jerk; gain 1 of {0, 0.5, 0.75, 1, 1.5, 2, 4} gave the
+    best heading on urban-drive with the GPS-course magnetometer calibration: 2.40° RMS on five
+    seeds against 3.13° with 2 and 4.38° with 0); the per-sample accelerometer update (a car's
+    accelerations do not average out over seconds) with the bias-noise and σ values tuned with
+    it on drives."""
     return Settings(**{"accel_norm_gain": 1.0, "accel_lowpass_tau_s": 0.0,
                        "gyro_bias_motion_noise_factor": 0.1, "heading_sigma_tilt_factor": 3.0,
                        **overrides})
