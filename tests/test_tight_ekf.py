@@ -150,6 +150,43 @@ def test_mounting_azimuth_is_independent_of_the_heading_error():
     assert abs(np.degrees(old.azimuth_rad) - (3.0 - 30.0)) < 0.5
 
 
+def test_gyro_tilt_ignores_a_transient_levelling_error_and_follows_a_slow_one():
+    """A turning, level car whose accelerometer-levelled attitude pitches by 5° for 5 s (a
+    braking's a/g): with τ = 10 s the gyro tilt keeps ≤ 2° of it (1 − e^(−½) of 5°), returns
+    to the truth after and keeps the reference's heading; a lasting 2° step of the reference is
+    followed with the time constant τ (the complementary filter's low-pass side)."""
+    from estimators.frames import quat_multiply
+    from estimators.ins.along_track import gyro_tilt
+
+    t = np.arange(0.0, 120.0, 0.01)
+    w = 0.2 * np.sin(2 * np.pi * t / 30.0)  # yaw rate (rad/s)
+    psi = np.cumsum(w) * 0.01
+    q_true = _yaw_quat(psi)
+    gyro = np.column_stack([np.zeros(t.size), np.zeros(t.size), w])
+
+    def pitched(base, deg):
+        h = np.radians(deg) / 2
+        return quat_multiply(base, np.column_stack([np.cos(h), 0 * h, np.sin(h), 0 * h]))
+
+    def pitch_deg(q):
+        return np.degrees(np.arcsin(np.clip(2 * (q[:, 0] * q[:, 2] - q[:, 3] * q[:, 1]), -1, 1)))
+
+    brake = (t >= 30.0) & (t < 35.0)
+    q_ref = pitched(q_true, np.where(brake, 5.0, 0.0))
+    out = gyro_tilt(t, q_ref, gyro, np.zeros(3), 10.0)
+    # (1 − e^(−½))·5° = 1.97° for a straight car; turning moves part of it into roll: 1.86°
+    assert 1.6 < np.abs(pitch_deg(out)).max() < 5.0 * (1 - np.exp(-0.5)) + 0.05
+    assert np.abs(pitch_deg(out)[t > 90.0]).max() < 0.05
+    heading = 2 * np.arctan2(out[:, 3], out[:, 0])
+    assert np.abs(np.angle(np.exp(1j * (heading - psi)))).max() < np.radians(0.01)
+    # a straight car whose reference steps by 2° at 60 s (a road grade the gyros did not see)
+    out = gyro_tilt(t, pitched(_yaw_quat(np.zeros(t.size)), np.where(t >= 60.0, 2.0, 0.0)),
+                    np.zeros((t.size, 3)), np.zeros(3), 10.0)
+    p = pitch_deg(out)
+    assert p[np.searchsorted(t, 70.0)] == pytest.approx(2.0 * (1 - np.exp(-1.0)), abs=0.02)
+    assert abs(p[np.searchsorted(t, 110.0)] - 2.0) < 0.05
+
+
 def test_heading_state_initialisation_and_zero_rate_update():
     ekf = te.TightEkf(te.TightSettings(), (0.76, 0.02, 150.0),
                       te.TightInit(0.76, 0.02, 150.0, speed_mps=0.0))

@@ -240,3 +240,54 @@ def mounting_azimuth(t_s, quat_wxyz_frd2ned, gyro_frd_radps, accel_frd_mps2, gns
     az = np.where(ready, np.arctan2(sc, sd_ + lam), np.nan)
 
     return MountingAzimuth(gt, az, ready)
+
+
+@numba.njit(cache=True)
+def _gyro_tilt(t, q_ref, gyro, bias, gain_per_s, k0, out):
+    for k in range(k0 + 1):
+        for i in range(4):
+            out[k, i] = q_ref[k, i]
+    w0, x0, y0, z0 = q_ref[k0, 0], q_ref[k0, 1], q_ref[k0, 2], q_ref[k0, 3]
+    for k in range(k0 + 1, t.size):
+        dt = t[k] - t[k - 1]
+        # down vectors in body axes (third row of R_b2n) of the propagated and reference tilts
+        dcx = 2.0 * (x0 * z0 - w0 * y0)
+        dcy = 2.0 * (y0 * z0 + w0 * x0)
+        dcz = 1.0 - 2.0 * (x0 * x0 + y0 * y0)
+        a, b, c, d = q_ref[k, 0], q_ref[k, 1], q_ref[k, 2], q_ref[k, 3]
+        dfx = 2.0 * (b * d - a * c)
+        dfy = 2.0 * (c * d + a * b)
+        dfz = 1.0 - 2.0 * (b * b + c * c)
+        g = gain_per_s * dt
+        # body rotation: gyro minus bias, plus g·(d_ref × d_prop) turning the tilt to the reference
+        rx = (gyro[k, 0] - bias[0]) * dt + g * (dfy * dcz - dfz * dcy)
+        ry = (gyro[k, 1] - bias[1]) * dt + g * (dfz * dcx - dfx * dcz)
+        rz = (gyro[k, 2] - bias[2]) * dt + g * (dfx * dcy - dfy * dcx)
+        ang = math.sqrt(rx * rx + ry * ry + rz * rz)
+        if ang > 1e-12:
+            s = math.sin(0.5 * ang) / ang
+            qw, qx, qy, qz = math.cos(0.5 * ang), rx * s, ry * s, rz * s
+        else:
+            qw, qx, qy, qz = 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
+        w1 = w0 * qw - x0 * qx - y0 * qy - z0 * qz
+        x1 = w0 * qx + x0 * qw + y0 * qz - z0 * qy
+        y1 = w0 * qy - x0 * qz + y0 * qw + z0 * qx
+        z1 = w0 * qz + x0 * qy - y0 * qx + z0 * qw
+        nrm = math.sqrt(w1 * w1 + x1 * x1 + y1 * y1 + z1 * z1)
+        w0, x0, y0, z0 = w1 / nrm, x1 / nrm, y1 / nrm, z1 / nrm
+        out[k, 0], out[k, 1], out[k, 2], out[k, 3] = w0, x0, y0, z0
+
+
+def gyro_tilt(t_s, quat_wxyz, gyro_frd_radps, gyro_bias_frd_radps, tau_s: float,
+              k0: int = 0) -> np.ndarray:
+    """The attitude (N, 4) body FRD → NED propagated by the gyros from ``quat_wxyz[k0]`` and
+    pulled towards the tilt of ``quat_wxyz`` with time constant ``tau_s`` (a complementary
+    filter on the tilt: the reference's slow tilt, the gyros' fast one). A car's sustained
+    accelerations tilt an accelerometer-levelled attitude by ``a/g`` for seconds, which the
+    along-track INS reads back as ``g·sin(pitch error)`` — the acceleration itself."""
+    t = np.ascontiguousarray(t_s, float)
+    q = np.ascontiguousarray(quat_wxyz, float)
+    out = np.empty_like(q)
+    _gyro_tilt(t, q, np.ascontiguousarray(gyro_frd_radps, float),
+               np.ascontiguousarray(gyro_bias_frd_radps, float), 1.0 / tau_s, int(k0), out)
+    return out

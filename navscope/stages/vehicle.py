@@ -24,7 +24,9 @@ Pipeline (:func:`run_vehicle_navigation`, nothing reads ``/truth/*``):
    speed change and speed × yaw rate, cumulative from the first GNSS epochs, causal), because
    the velocity-direction estimate absorbs the attitude filter's heading error into the body
    axis; the SPP course while moving straight initialises the tight EKF's heading-error state;
-3. along-track INS inputs (eq. 6.7–6.10) with the car axis, the satellite selection, the tight EKF
+3. along-track INS inputs (eq. 6.7–6.10) with the car axis and a tilt that the gyros carry
+   through the car's accelerations (:func:`estimators.ins.along_track.gyro_tilt`, pulled to the
+   filter's tilt with ``tilt_gyro_tau_s``), the satellite selection, the tight EKF
    (:func:`estimators.ins.tight_ekf.run_tight_ekf`, ZUPT at the attitude filter's rest flags, else
    :func:`estimators.attitude.strapdown.detect_rest`) with and without baro, the loose EKF
    (C-INS attitude initialised from the filter, ZUPT at rest, NHC), the standalone INS.
@@ -57,6 +59,7 @@ from estimators.ins import strapdown_ned as sd
 from estimators.ins import tight_ekf as te
 from estimators.ins.along_track import (
     MisalignmentEstimator,
+    gyro_tilt,
     integrate_along_track,
     mounting_azimuth,
 )
@@ -83,6 +86,11 @@ class VehicleSettings:
         "doc": "criterion threshold on max α − min α of the Doppler projections"})
     oscillator: str = field(default="tcxo", metadata={
         "doc": "receiver oscillator grade for the clock model: `tcxo`, `ocxo`, `rubidium`"})
+    tilt_gyro_tau_s: float = field(default=10.0, metadata={
+        "doc": "pitch of the along-track INS: gyro-propagated, pulled to the attitude filter's "
+               "tilt with this time constant (s; 0 = the filter's tilt as it is). A car's "
+               "sustained accelerations tilt the filter by a/g for seconds, which the along-track "
+               "INS reads back as the acceleration itself"})
     heading_sigma_deg: float = field(default=3.3, metadata={
         "doc": "heading σ used as Doppler model noise and cross-track process noise when the "
                "tight filter's heading state is off (deg; 3.3° = the thesis's vehicle filter "
@@ -244,9 +252,13 @@ def run_vehicle_navigation(imu_t_s, gyro_frd_radps, accel_frd_mps2, raw: dict, e
                    f"from {mis.epochs_used} GNSS epochs", "INFO"))
     g = float(normal_gravity_mps2(origin[0], origin[2]))
     qq = np.where(valid_q[:, None], q, np.array([1.0, 0, 0, 0]))
-    inputs = _inputs_with_axes(qq, accel, g, axes)
     if at_rest is None:
         at_rest = detect_rest(t, gyro, accel, gravity_mps2=g)
+    if s.tilt_gyro_tau_s > 0.0:
+        rest0 = np.asarray(at_rest, bool)[:k_att + 1]
+        bias = gyro[:k_att + 1][rest0].mean(axis=0) if rest0.sum() > 50 else np.zeros(3)
+        qq = gyro_tilt(t, qq, gyro, bias, s.tilt_gyro_tau_s, k_att)
+    inputs = _inputs_with_axes(qq, accel, g, axes)
     inputs = _gyro_heading(inputs, t, qq, gyro, np.asarray(at_rest, bool),
                            int(np.searchsorted(t, t_init)), origin[0])
     # satellites
