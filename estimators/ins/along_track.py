@@ -44,6 +44,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+from estimators.attitude.strapdown import _quat_mul_rotvec
 from estimators.frames import quat_to_rotmat
 
 
@@ -263,18 +264,7 @@ def _gyro_tilt(t, q_ref, gyro, bias, gain_per_s, k0, out):
         rx = (gyro[k, 0] - bias[0]) * dt + g * (dfy * dcz - dfz * dcy)
         ry = (gyro[k, 1] - bias[1]) * dt + g * (dfz * dcx - dfx * dcz)
         rz = (gyro[k, 2] - bias[2]) * dt + g * (dfx * dcy - dfy * dcx)
-        ang = math.sqrt(rx * rx + ry * ry + rz * rz)
-        if ang > 1e-12:
-            s = math.sin(0.5 * ang) / ang
-            qw, qx, qy, qz = math.cos(0.5 * ang), rx * s, ry * s, rz * s
-        else:
-            qw, qx, qy, qz = 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
-        w1 = w0 * qw - x0 * qx - y0 * qy - z0 * qz
-        x1 = w0 * qx + x0 * qw + y0 * qz - z0 * qy
-        y1 = w0 * qy - x0 * qz + y0 * qw + z0 * qx
-        z1 = w0 * qz + x0 * qy - y0 * qx + z0 * qw
-        nrm = math.sqrt(w1 * w1 + x1 * x1 + y1 * y1 + z1 * z1)
-        w0, x0, y0, z0 = w1 / nrm, x1 / nrm, y1 / nrm, z1 / nrm
+        w0, x0, y0, z0 = _quat_mul_rotvec(w0, x0, y0, z0, rx, ry, rz)
         out[k, 0], out[k, 1], out[k, 2], out[k, 3] = w0, x0, y0, z0
 
 

@@ -390,14 +390,15 @@ def gps_course_calibration(block: Block, t_ns, mag, tilt_quat_wxyz, ref: Referen
     dip = ref.dip_deg if np.isfinite(ref.dip_deg) else 60.0
     keep = np.ones(len(m), bool)
     try:
-        for _ in range(3):
+        for last in (False, False, True):
             cal = fit_hard_iron_with_attitude(m[keep], q[keep], total, dip, soft_iron=s.soft_iron)
             c = MagCalibration(np.asarray(cal.hard_iron_frd_T),
                                np.asarray(cal.soft_iron_correction))
             m_ned = fr.quat_rotate(q, c.apply(m))
             az = np.arctan2(m_ned[:, 1], m_ned[:, 0])
             err = np.abs(np.angle(np.exp(1j * (az - np.median(az[keep])))))
-            keep = err <= max(3.0 * np.median(err[keep]), math.radians(1.0))
+            if not last:  # the fit and the figures below use the same epochs
+                keep = err <= max(3.0 * np.median(err[keep]), math.radians(1.0))
     except (np.linalg.LinAlgError, ValueError) as exc:
         return MagCalibration(note=f"GPS course calibration failed ({exc}): the turn fit stands")
     sv = np.linalg.svd(c.soft_iron_correction, compute_uv=False)

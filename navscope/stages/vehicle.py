@@ -255,7 +255,7 @@ def run_vehicle_navigation(imu_t_s, gyro_frd_radps, accel_frd_mps2, raw: dict, e
     if at_rest is None:
         at_rest = detect_rest(t, gyro, accel, gravity_mps2=g)
     if s.tilt_gyro_tau_s > 0.0:
-        rest0 = np.asarray(at_rest, bool)[:k_att + 1]
+        rest0 = np.asarray(at_rest, bool)[:k_att + 1]  # the rest before the filter's start
         bias = gyro[:k_att + 1][rest0].mean(axis=0) if rest0.sum() > 50 else np.zeros(3)
         qq = gyro_tilt(t, qq, gyro, bias, s.tilt_gyro_tau_s, k_att)
     inputs = _inputs_with_axes(qq, accel, g, axes)
