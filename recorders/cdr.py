@@ -204,6 +204,11 @@ _kind(m.NmeaSentence, "nmea_msgs/msg/Sentence", "gps",
 _kind(m.GpsQuality, "navscope_msgs/msg/GpsQuality", "gps", _quality_to, _quality_from)
 _kind(m.GnssRaw, "navscope_msgs/msg/GnssRaw", "gnss", _raw_to, _raw_from)
 _kind(m.Ephemeris, "navscope_msgs/msg/GpsEphemeris", "gnss", _eph_to, _eph_from)
+_kind(m.GpsIono, "navscope_msgs/msg/GpsIono", "gnss",
+      lambda x, f: {"header": _header(x.stamp_ns, f), "alpha": [float(v) for v in x.alpha],
+                    "beta": [float(v) for v in x.beta], "source": x.source},
+      lambda o: m.GpsIono(_ns(o.header), tuple(float(v) for v in o.alpha),
+                          tuple(float(v) for v in o.beta), o.source))
 _kind(m.GnssIf, "navscope_msgs/msg/GnssIf", "gnss",
       lambda x, f: {"header": _header(x.stamp_ns, f), "sample_rate_hz": x.sample_rate_hz,
                     "if_freq_hz": x.if_freq_hz, "format": x.format, "samples": bytes(x.samples)},

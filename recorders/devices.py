@@ -49,6 +49,7 @@ from recorders.messages import (
     Ephemeris,
     FluidPressure,
     GnssRaw,
+    GpsIono,
     GpsQuality,
     GpsVelocity,
     Imu,
@@ -431,6 +432,8 @@ class GpsDevice(Device):
             return f"{g}/raw"
         if isinstance(msg, Ephemeris):
             return f"{g}/ephemeris"
+        if isinstance(msg, GpsIono):
+            return f"{g}/iono"
         return None
 
     def _messages(self, msgs: list) -> list[tuple[str, object]]:

@@ -214,6 +214,7 @@ class CnavAssembler:
     clocks: dict = field(default_factory=dict)  # (prn, signal) -> {(top, toc): clock message}
     emitted: set = field(default_factory=set)  # (prn, toe, toc, top) already returned
     bad_crc: int = 0
+    last_iono: tuple | None = None  # (tow s, alpha, beta) of the last record, if a type 30
 
     def feed(self, prn: int, signal: str,
              words: list[int]) -> tuple[GpsEphemeris, int, int] | None:
@@ -227,8 +228,11 @@ class CnavAssembler:
             self.bad_crc += 1
             return None
         msg = decode_cnav_message(bits)
+        self.last_iono = None
         if msg["prn"] != prn:
             return None
+        if msg["type"] == 30:
+            self.last_iono = (msg["tow_s"], msg["alpha"], msg["beta"])
         key = (prn, signal)
         store = self.messages.setdefault(key, {})
         typ = msg["type"]

@@ -152,6 +152,20 @@ class Ephemeris:
 
 
 @dataclass
+class GpsIono:
+    """``/gnss/iono`` (navscope_msgs/msg/GpsIono): broadcast Klobuchar coefficients
+    (IS-GPS-200 §20.3.3.5.2.5): ``alpha`` α0..α3 (s, s/semicircle, s/sc², s/sc³), ``beta``
+    β0..β3 (s, s/sc, s/sc², s/sc³); ``source``: ``lnav`` (subframe 4 page 18), ``cnav``
+    (message type 30), ``rinex`` (navigation header) or ``sim``; stamp = transmit time (or the
+    start of the recording for ``rinex``/``sim``)."""
+
+    stamp_ns: int
+    alpha: tuple[float, float, float, float]
+    beta: tuple[float, float, float, float]
+    source: str
+
+
+@dataclass
 class GnssIf:
     """``/gnss/if`` (navscope_msgs/msg/GnssIf): a block of IF samples.
 

@@ -88,6 +88,10 @@ _MAIN = {
         "float64 adot_mps\nfloat64 delta_n_dot_radps2",
         ["std_msgs/Header", "builtin_interfaces/Time"],
     ),
+    "navscope_msgs/msg/GpsIono": (
+        "std_msgs/Header header\nfloat64[4] alpha\nfloat64[4] beta\nstring source",
+        ["std_msgs/Header", "builtin_interfaces/Time"],
+    ),
     "navscope_msgs/msg/GnssIf": (
         "std_msgs/Header header\nfloat64 sample_rate_hz\nfloat64 if_freq_hz\nstring format\n"
         "uint8[] samples",

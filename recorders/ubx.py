@@ -7,7 +7,8 @@ RXM-RAWX -> GnssRaw (UTC stamp from week/rcvTow with the leap-second table of
 ``estimators.gnss.time``; invalid pseudorange/phase -> NaN); RXM-SFRBX GPS L1 C/A subframes 1-3 ->
 GpsEphemeris (IS-GPS-200 scale factors, semicircles -> radians, 10-bit week resolved to the full
 week nearest the receiver's week); RXM-SFRBX GPS L2C/L5 CNAV messages 10, 11, 30-37 (CRC-24Q
-checked) -> GpsEphemeris via :mod:`recorders.gps_cnav`. NMEA sentences of the stream go to
+checked) -> GpsEphemeris via :mod:`recorders.gps_cnav`; Klobuchar α/β (LNAV subframe 4 page 18,
+CNAV message type 30) -> GpsIono when they change. NMEA sentences of the stream go to
 :mod:`recorders.nmea`.
 
 Framing: ``B5 62 class id len(u16 LE) payload ckA ckB`` (8-bit Fletcher over class..payload).
@@ -36,6 +37,7 @@ from recorders.messages import (
     FIX_SBAS,
     Ephemeris,
     GnssRaw,
+    GpsIono,
     GpsQuality,
     GpsVelocity,
     NavSatFix,
@@ -328,6 +330,23 @@ def decode_lnav_subframe(bits240: int) -> dict:
     return out
 
 
+LNAV_IONO_SVID = 56  # subframe 4 page 18: ionospheric and UTC data
+_IONO_ALPHA_EXP = (-30, -27, -24, -24)
+_IONO_BETA_EXP = (11, 14, 16, 16)
+
+
+def decode_lnav_iono(bits240: int) -> tuple[tuple, tuple] | None:
+    """Klobuchar (α0..α3 in s, s/sc, s/sc², s/sc³; β0..β3 in s, s/sc, ...) of subframe 4 page 18
+    (SV ID 56; IS-GPS-200 Fig. 20-1 sheet 8, Table 20-X), else None."""
+    if lnav_subframe_id(bits240) != 4 or _bits(bits240, 240, 50, 6) != LNAV_IONO_SVID:
+        return None
+    alpha = tuple(_bits(bits240, 240, 56 + 8 * k, 8, True) * 2.0**e
+                  for k, e in enumerate(_IONO_ALPHA_EXP))
+    beta = tuple(_bits(bits240, 240, 88 + 8 * k, 8, True) * 2.0**e
+                 for k, e in enumerate(_IONO_BETA_EXP))
+    return alpha, beta
+
+
 def resolve_week(week10: int, ref_week: int | None, default_epoch: int = 2048) -> int:
     """Full GPS week from a 10-bit week: the one nearest ``ref_week`` (the receiver's full week),
     or ``default_epoch + week10`` (the April 2019 roll-over era) if unknown."""
@@ -415,6 +434,21 @@ def encode_lnav_subframes(eph: GpsEphemeris, tow_s: int) -> list[list[int]]:
     return out
 
 
+def encode_lnav_iono_page(alpha, beta, tow_s: int) -> list[int]:
+    """RXM-SFRBX words (parity zero) of subframe 4 page 18 carrying Klobuchar ``alpha``/``beta``
+    (UTC terms zero); ``tow_s``: GPS time of week of the subframe's start (multiple of 6)."""
+    b = _put(0, 0x8B, 0, 8)
+    b = _put(b, (tow_s // 6 + 1) % 100800, 24, 17)
+    b = _put(b, 4, 43, 3)
+    b = _put(b, 1, 48, 2)  # data ID
+    b = _put(b, LNAV_IONO_SVID, 50, 6)
+    for k, (v, e) in enumerate(zip(alpha, _IONO_ALPHA_EXP, strict=True)):
+        b = _put(b, round(v / 2.0**e), 56 + 8 * k, 8)
+    for k, (v, e) in enumerate(zip(beta, _IONO_BETA_EXP, strict=True)):
+        b = _put(b, round(v / 2.0**e), 88 + 8 * k, 8)
+    return [((b >> (24 * (9 - k))) & 0xFFFFFF) << 6 for k in range(10)]
+
+
 # --------------------------------------------------------------------------------------------
 # Decoder
 
@@ -454,6 +488,8 @@ class UbxDecoder:
         self.week: int | None = None  # receiver's full GPS week (RAWX / NAV-PVT date)
         self._subframes: dict[int, dict[int, dict]] = {}
         self._last_eph: dict[int, tuple[int, float]] = {}
+        self._seen_iono: set = set()
+        self._pending_iono: list = []  # (tow s, alpha, beta, source) waiting for the week
         self.cnav = CnavAssembler()
         self._epoch: _NavEpoch | None = None
 
@@ -490,13 +526,13 @@ class UbxDecoder:
         self.stats.by_type[ident] = self.stats.by_type.get(ident, 0) + 1
         try:
             if ident == "NAV-PVT":
-                return self._nav_pvt(msg)
+                return self._nav_pvt(msg) + self._emit_iono()
             if ident == "NAV-DOP":
                 return self._nav_dop(msg)
             if ident == "NAV-SAT":
                 return self._nav_sat(msg)
             if ident == "RXM-RAWX":
-                return self._rawx(msg)
+                return self._rawx(msg) + self._emit_iono()
             if ident == "RXM-SFRBX":
                 return self._sfrbx(msg)
         except (AttributeError, ValueError, TypeError, IndexError, KeyError):
@@ -609,14 +645,20 @@ class UbxDecoder:
         words = [int(getattr(m, f"dwrd_{k:02d}")) for k in range(1, 11)]
         if sig != 0:
             got = self.cnav.feed(int(m.svId), CNAV_SIGNALS[sig], words)
-            if got is None:
-                return []
-            eph, week_tx, tow_tx = got
-            return [Ephemeris(gps_to_utc_ns(week_tx, tow_tx % 604800), eph)]
+            out = []
+            if self.cnav.last_iono is not None:
+                out = self._iono(*self.cnav.last_iono, "cnav")
+            if got is not None:
+                eph, week_tx, tow_tx = got
+                out.append(Ephemeris(gps_to_utc_ns(week_tx, tow_tx % 604800), eph))
+            return out
         bits = lnav_data_bits(words)
         if bits is None:
             return []
         sid = lnav_subframe_id(bits)
+        if sid == 4:
+            iono = decode_lnav_iono(bits)
+            return [] if iono is None else self._iono(lnav_tow_s(bits), *iono, "lnav")
         if sid not in (1, 2, 3):
             return []
         prn = int(m.svId)
@@ -637,6 +679,23 @@ class UbxDecoder:
                                            store[3]["tow_s"]) % 604800)
         return [Ephemeris(stamp, eph)]
 
+    def _iono(self, tow_s: float, alpha: tuple, beta: tuple, source: str) -> list:
+        """A GpsIono at the first broadcast of each set of coefficients (every satellite repeats
+        them, and satellites uploaded at different times may broadcast different sets); held
+        until the receiver's week is known (RXM-RAWX, NAV-PVT) to stamp it."""
+        if (alpha, beta) not in self._seen_iono:
+            self._seen_iono.add((alpha, beta))
+            self._pending_iono.append((tow_s, alpha, beta, source))
+        return self._emit_iono()
+
+    def _emit_iono(self) -> list:
+        if not self._pending_iono or self.week is None:
+            return []
+        out = [GpsIono(gps_to_utc_ns(self.week, t % 604800), a, b, src)
+               for t, a, b, src in self._pending_iono]
+        self._pending_iono = []
+        return out
+
 
 @dataclass
 class UbxResult:
@@ -647,13 +706,14 @@ class UbxResult:
     qualities: list = field(default_factory=list)
     raw: list = field(default_factory=list)
     ephemerides: list = field(default_factory=list)
+    ionos: list = field(default_factory=list)
     sentences: list = field(default_factory=list)
     rtcm3: list = field(default_factory=list)
     stats: StreamStats = field(default_factory=StreamStats)
 
     LISTS: ClassVar[dict[type, str]] = {
         NavSatFix: "fixes", GpsVelocity: "velocities", GpsQuality: "qualities", GnssRaw: "raw",
-        Ephemeris: "ephemerides", nmea.NmeaSentence: "sentences"}
+        Ephemeris: "ephemerides", GpsIono: "ionos", nmea.NmeaSentence: "sentences"}
 
     def add(self, msgs: list) -> None:
         nmea.add_sorted(self, msgs)
@@ -739,6 +799,12 @@ def encode_rxm_sfrbx(prn: int, words: list[int], gnss_id: int = 0, channel: int 
     payload = struct.pack("<BBBBBBBB", gnss_id, prn, 0, 0, len(words), channel, 2, 0)
     payload += b"".join(struct.pack("<I", w & 0xFFFFFFFF) for w in words)
     return build_ubx(CLS_RXM, RXM_SFRBX, payload)
+
+
+def encode_iono(alpha, beta, prn: int, tow_s: int) -> bytes:
+    """One RXM-SFRBX frame (subframe 4 page 18 of satellite ``prn``) broadcasting Klobuchar
+    ``alpha``/``beta`` at ``tow_s``."""
+    return encode_rxm_sfrbx(prn, encode_lnav_iono_page(alpha, beta, tow_s))
 
 
 def encode_ephemeris(eph: GpsEphemeris, tow_s: int) -> bytes:

@@ -52,6 +52,8 @@ def sample_messages():
                                 np.array([-1234.5, 2345.6]), np.array([42.0, 33.5]),
                                 np.array([10.0, 2.5]), np.array([3.0, 5.0]))),
         ("/gnss/ephemeris", m.Ephemeris(T0_NS, eph)),
+        ("/gnss/iono", m.GpsIono(T0_NS, (9.313e-09, 1.49e-08, -5.96e-08, -1.192e-07),
+                                 (88064.0, 49152.0, -131072.0, -327680.0), "lnav")),
         ("/gnss/if", m.GnssIf(T0_NS, 4e6, 0.0, "ci8", bytes(range(256)))),
         ("/device/mti/raw", m.DeviceRaw(T0_NS, b"\xfa\xff\x36\x00\xcb")),
         ("/truth/events", m.TextEvent(T0_NS, "INFO", "magnetic disturbance start")),

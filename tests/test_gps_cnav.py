@@ -165,6 +165,47 @@ def test_walk_import_stores_lnav_and_cnav(tmp_path):
     assert back == [e.ephemeris for e in eph]
 
 
+def test_walk_broadcast_ionosphere_exact_values_and_spp_gain(walk, tmp_path):
+    """The log's CNAV type-30 Klobuchar terms: two sets (satellites uploaded at different times),
+    each emitted once, exact raw integers, kept by the MCAP; with them the L1 SPP height against
+    the RTK reference loses its ionospheric lift (measured: mean up error +6.8 -> -2.5 m)."""
+    _, _, records = walk
+    words = next(w for g, _, sig, w in records if g == 0 and sig in gps_cnav.CNAV_SIGNALS
+                 and _field(w, 15, 6) == 30)
+    m30 = gps_cnav.decode_cnav_message(gps_cnav.cnav_bits(words))
+    assert m30["alpha"][0] == _field(words, 193, 8, True) * 2.0**-30
+    assert m30["beta"][3] == _field(words, 249, 8, True) * 2.0**16
+    out = import_sources([shared_file(f"{WALK}/gnss_1730.ubx")])
+    ions = out.messages("/gnss/iono")
+    ints = [(tuple(round(a / 2.0**e) for a, e in zip(i.alpha, (-30, -27, -24, -24), strict=True)),
+             tuple(round(b / 2.0**e) for b, e in zip(i.beta, (11, 14, 16, 16), strict=True)))
+            for i in ions]
+    assert ints == [((23, 3, -2, -2), (63, 4, -3, 5)), ((26, 2, -2, -1), (65, 3, -4, 7))]
+    assert {i.source for i in ions} == {"cnav"}
+    out.write(tmp_path / "walk.mcap")
+    from recorders.mcap_io import Recording
+    back = [x for _, _, x in Recording(tmp_path / "walk.mcap").read_messages(["/gnss/iono"])]
+    assert back == ions
+
+    from navscope.stages.spp import SppSettings, run_spp
+    from recorders.importers import ImportOptions
+    ref = import_sources([shared_file(f"{WALK}/gnss_1730_sf.pos")],
+                         ImportOptions(geoid_height_m=GEOID_M)).columns("/truth/state")
+    raw = out.messages("/gnss/raw")
+    ephs = [e.ephemeris for e in out.messages("/gnss/ephemeris")]
+
+    def up_error_m(**iono):
+        r = run_spp(raw, ephs, SppSettings(signals="L1", **iono))
+        ok = r.valid
+        h = np.interp(r.stamp_ns[ok], ref["stamp_ns"], ref["height_m"])
+        return r.height_m[ok] - h  # ≈ up at these 10 m horizontal offsets
+
+    plain = up_error_m()
+    corrected = up_error_m(iono_alpha=ions[-1].alpha, iono_beta=ions[-1].beta)
+    assert plain.mean() > 5.0 and abs(corrected.mean()) < 0.6 * plain.mean()
+    assert np.sqrt(np.mean(corrected**2)) < 0.6 * np.sqrt(np.mean(plain**2))
+
+
 def test_cnav_and_lnav_orbits_agree(walk):
     _, res, _ = walk
     lnav, cnav = _split(res)

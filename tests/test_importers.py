@@ -215,6 +215,16 @@ def test_rinex_nav_and_compressed_files():
     from estimators.gnss.time import gps_to_utc_ns
     assert e.stamp_ns == gps_to_utc_ns(e.ephemeris.week,
                                        e.ephemeris.toe_s - e.ephemeris.fit_interval_h * 1800)
+    # the header's ION ALPHA / ION BETA become /gnss/iono at the first ephemeris
+    (ion,) = out.messages("/gnss/iono")
+    assert ion.alpha == (6.5193e-09, 1.4901e-08, -5.9605e-08, -1.1921e-07)
+    assert ion.beta == (7.7824e+04, 3.2768e+04, -6.5536e+04, -1.9661e+05)
+    assert ion.source == "rinex" and ion.stamp_ns == min(m.stamp_ns for m in eph)
+    # a navigation file without GPS Klobuchar terms (other systems' only) says so
+    bare = import_sources([shared_file(
+        "gnss_lib_py/unit_test/rinex/nav/BRDM00DLR_S_20230730000_01D_MN_no_gps_iono.rnx")])
+    assert bare.messages("/gnss/ephemeris") and not bare.messages("/gnss/iono")
+    assert any("no GPS Klobuchar α/β" in n for n in bare.notes)
 
 
 def test_hatanaka_and_unix_compress_are_kept_raw():

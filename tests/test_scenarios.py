@@ -19,7 +19,7 @@ def test_every_scenario_replays_with_truth(name, tmp_path):
         if name == "acquisition" else []
     assert main(["simulate", name, "-o", str(out), "--duration", "40", *extra]) == 0
     topics = set(Recording(out).topics())
-    assert {"/imu", "/imu/mag", "/baro", "/gps/fix", "/gnss/raw", "/gnss/ephemeris",
+    assert {"/imu", "/imu/mag", "/baro", "/gps/fix", "/gnss/raw", "/gnss/ephemeris", "/gnss/iono",
             "/truth/state", "/truth/events", "/truth/gnss"} <= topics
     assert main(["replay", str(out), "--save", str(rrd)]) == 0
     data = RrdData(rrd)

@@ -49,6 +49,23 @@ def test_spp_accuracy_and_consistency(walk):
     assert any("first fix" in e for e in sink.events("spp"))
 
 
+def test_broadcast_ionosphere_from_the_recording(walk):
+    """No α/β in the settings: the simulated receiver's ``/gnss/iono`` is used (an event says
+    so); switched off, the L1 height carries the ionospheric lift."""
+    def metrics(overrides):
+        sink = run_stages(walk, [GpsStage, TruthStage, SppStage], overrides)
+        return sink, {k.removeprefix("/metrics/spp/"): v for k, v in sink.metrics.items()
+                      if k.startswith("/metrics/spp/")}
+
+    sink, on = metrics({})
+    assert any("Klobuchar α/β from /gnss/iono (sim)" in e for e in sink.events("spp"))
+    _, given = metrics({"spp": IONO})
+    assert on["vertical_rms_m"] == given["vertical_rms_m"]  # the same coefficients
+    sink, off = metrics({"spp": {"broadcast_iono": False}})
+    assert not any("Klobuchar" in e for e in sink.events("spp"))
+    assert off["vertical_rms_m"] > on["vertical_rms_m"] + 1.0  # measured 7.70 vs 6.12 m
+
+
 def test_fault_exclusion_removes_injected_faults(walk):
     block = load(open_recording(walk))
     raw = block.messages["/gnss/raw"]

@@ -15,7 +15,7 @@ from recorders.mcap_io import RecordingWriter
 from tests.vehicle_drive import simulate_urban_drive
 
 
-def write_drive(path, duration_s=120.0, seed=11):
+def write_drive(path, duration_s=120.0, seed=11, iono=True):
     sim = simulate_urban_drive(seed=seed, duration_s=duration_s)
     t0 = sim.t0_utc_ns
     stamps = t0 + np.round(sim.imu_t_s * 1e9).astype(np.int64)
@@ -40,6 +40,8 @@ def write_drive(path, duration_s=120.0, seed=11):
         w.write_columns("/truth/state", msg.TruthState, truth)
         for e in sim.nav.ephemerides:
             w.write("/gnss/ephemeris", msg.Ephemeris(t0, e))
+        if iono:
+            w.write("/gnss/iono", msg.GpsIono(t0, sim.nav.iono_alpha, sim.nav.iono_beta, "sim"))
         for e in sim.raw:
             k = e.prn.size
             w.write("/gnss/raw", msg.GnssRaw(
@@ -83,10 +85,28 @@ def test_tracks_and_internals_logged(replayed):
 def test_metrics_against_truth(replayed):
     data, sim = replayed
     assert _metric(data, "distance_m") == pytest.approx(sim.distance_m, rel=0.05)
-    assert _metric(data, "tight_max_horizontal_m") < 30.0  # no Klobuchar α/β in the MCAP
-    assert _metric(data, "tight_p95_vertical_m") < 15.0
+    assert _metric(data, "tight_max_horizontal_m") < 10.0  # measured 4.0 m
+    assert _metric(data, "tight_p95_vertical_m") < 3.0  # measured 1.75 m
     assert _metric(data, "ins_max_horizontal_m") > _metric(data, "tight_max_horizontal_m")
     assert np.isfinite(_metric(data, "loose_p95_horizontal_m"))
+
+
+def test_broadcast_ionosphere_from_the_recording(replayed, tmp_path):
+    """``/gnss/iono`` feeds the Klobuchar model (an event says so); without it the height
+    carries the ionospheric lift (the same drive: p95 vertical 1.75 m -> 6.0 m)."""
+    data, _ = replayed
+    assert any("vehicle: Klobuchar α/β from /gnss/iono (sim)" in e for e in _events(data))
+    mcap, rrd = tmp_path / "bare.mcap", tmp_path / "bare.rrd"
+    write_drive(mcap, iono=False)
+    assert main(["replay", str(mcap), "--save", str(rrd), "--set", "vehicle.force=true"]) == 0
+    bare = RrdData(rrd)
+    assert not any("Klobuchar" in e for e in _events(bare))
+    assert _metric(bare, "tight_p95_vertical_m") > 2.0 * _metric(data, "tight_p95_vertical_m")
+
+
+def _events(data) -> list[str]:
+    table = data.store.reader(index="time", contents="/events").to_arrow_table()
+    return [str(x) for x in table.column("/events:TextLog:text").to_pylist()]
 
 
 def test_not_run_for_a_walk(tmp_path):

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from estimators.gnss import orbit
-from estimators.gnss.time import C_MPS, utc_ns_to_gps
+from estimators.gnss.time import C_MPS, gps_to_utc_ns, utc_ns_to_gps
 from recorders import ubx
 from recorders.gps_cnav import is_cnav
 from recorders.messages import GnssRaw, GpsQuality, GpsVelocity, NavSatFix
@@ -166,3 +166,42 @@ def test_nav_pvt_and_rawx_encoders_round_trip():
     assert r.stamp_ns == stamp and r.signal == ["1C", "5Q"] and math.isnan(r.pseudorange_m[1])
     assert r.doppler_hz.tolist() == [794.5, -12.25] and r.prn.tolist() == [10, 14]
     assert res.stats.truncated == 1 and res.stats.garbage_bytes >= 8
+
+
+def _gps_bits(words: list[int], start: int, n: int, signed: bool = False) -> int:
+    """Independent slicer: IS-GPS-200 1-based subframe bit numbers (30-bit words, parity
+    included) over u-blox SFRBX words (2 pad bits, then the 30 bits)."""
+    s = "".join(format(w, "032b")[2:] for w in words)[start - 1:start - 1 + n]
+    v = int(s, 2)
+    return v - (1 << n) if signed and s[0] == "1" else v
+
+
+def test_lnav_page18_klobuchar_exact_scaling_and_stamp():
+    """Subframe 4 page 18 (SV ID 56): α_n = k·2^(-30, -27, -24, -24) s/sc^n, β_n =
+    k·2^(11, 14, 16, 16) s/sc^n (IS-GPS-200 Table 20-X); held until the week is known."""
+    ka, kb = (10, 2, -4, -8), (43, 3, -2, -5)
+    alpha = tuple(k * 2.0**e for k, e in zip(ka, (-30, -27, -24, -24), strict=True))
+    beta = tuple(k * 2.0**e for k, e in zip(kb, (11, 14, 16, 16), strict=True))
+    words = ubx.encode_lnav_iono_page(alpha, beta, tow_s=409218)
+    # field positions of IS-GPS-200 Fig. 20-1 sheet 8 (word 3 starts at bit 61)
+    assert _gps_bits(words, 63, 6) == 56 and _gps_bits(words, 50, 3) == 4
+    got_k = [_gps_bits(words, b, 8, True) for b in (69, 77, 91, 99)]
+    got_kb = [_gps_bits(words, b, 8, True) for b in (107, 121, 129, 137)]
+    assert (tuple(got_k), tuple(got_kb)) == (ka, kb)
+
+    stamp = 1_756_402_221_750_000_000
+    week, tow = utc_ns_to_gps(stamp)
+    raw = GnssRaw(stamp, tow, week, np.array([ord("G")], np.uint8), np.array([10], np.uint8),
+                  ["1C"], np.array([2.0e7]), np.array([1.1e8]), np.array([794.5]),
+                  np.array([47.0]), np.array([64.5]), np.array([0.16]))
+    frames = ubx.encode_iono(alpha, beta, prn=10, tow_s=409218)
+    other = ubx.encode_lnav_iono_page(alpha, beta, 409218)
+    other[2] = (other[2] & ~(0x3F << 22)) | (55 << 22)  # SV ID 55: page 17, not page 18
+    stream = (frames + ubx.encode_rxm_sfrbx(10, other) + frames + ubx.encode_rxm_rawx(raw)
+              + frames)
+    res = ubx.decode_ubx_bytes(stream)
+    assert len(res.ionos) == 1  # once per distinct set, stamped after the RAWX gave the week
+    ion = res.ionos[0]
+    assert ion.alpha == alpha and ion.beta == beta and ion.source == "lnav"
+    assert ion.stamp_ns == gps_to_utc_ns(int(week), 409224.0)  # HOW: start of the next subframe
+    assert ubx.decode_lnav_iono(ubx.lnav_data_bits(other)) is None

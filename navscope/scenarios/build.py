@@ -229,6 +229,7 @@ class Scenario:
         vel_ecef = np.einsum("nji,nj->ni", r_e2n, vel)
         nav = read_ephemeris_json(datasets.path("gps_ephemeris.json"))
         self.ephemerides = nav.ephemerides
+        self.iono = (nav.iono_alpha, nav.iono_beta)  # broadcast with the ephemerides
         utc = _ns(self.start_ns, t)
         env = np.zeros(len(t), int)
         for t0, t1, name in self.environment:
@@ -378,6 +379,10 @@ class Scenario:
                 w.write("/gnss/ephemeris", m.Ephemeris(self.start_ns, eph), self.start_ns)
         counts["/gnss/raw"] = len(self.raw)
         counts["/gnss/ephemeris"] = len(prns)
+        if self.iono[0] and self.iono[1]:
+            w.write("/gnss/iono", m.GpsIono(self.start_ns, self.iono[0], self.iono[1], "sim"),
+                    self.start_ns)
+            counts["/gnss/iono"] = 1
 
     def _write_truth(self, w, counts) -> None:
         dev = self.device

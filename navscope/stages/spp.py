@@ -4,8 +4,9 @@ Inputs: ``/gnss/raw`` epochs and ``/gnss/ephemeris`` (GPS LNAV), optionally ``/b
 barometer modes. Per epoch: GPS measurements with a valid broadcast ephemeris, on the chosen
 signals (``signals``):
 
-- ``"L1"``: L1 C/A pseudoranges, satellite clock with TGD, Klobuchar ionosphere when
-  coefficients are given (``iono_alpha``/``iono_beta``; the recording's topics do not carry them);
+- ``"L1"``: L1 C/A pseudoranges, satellite clock with TGD, Klobuchar ionosphere with the
+  settings' ``iono_alpha``/``iono_beta``, else the recording's broadcast ``/gnss/iono``
+  (:func:`klobuchar_coefficients`), else none;
 - ``"iono_free"``: the first-order ionosphere-free combination of L1 C/A with L5 (preferred) or
   L2C, ``P_IF = (f1² P1 − f2² P2)/(f1² − f2²)``, corrected by ``−c·TGD`` like L1 C/A
   (IS-GPS-705 §20.3.3.3.1.2.3 and IS-GPS-200 §30.3.3.3.1.1.2 with the CNAV inter-signal
@@ -36,6 +37,7 @@ Logged: ``/map/spp``, ``/world/spp`` (+ trail), ``/spp/residuals_m/<G..>``, ``/s
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -64,8 +66,11 @@ class SppSettings:
     cn0_weighting: bool = field(default=True, metadata={"doc": "weight by C/N0"})
     min_cn0_dbhz: float = field(default=20.0, metadata={"doc": "ignore signals below (dB-Hz)"})
     iono_alpha: tuple = field(default=(), metadata={
-        "doc": "Klobuchar alpha (4 values, s, s/sc, s/sc^2, s/sc^3); empty: no L1 iono model"})
+        "doc": "Klobuchar alpha (4 values, s, s/sc, s/sc^2, s/sc^3); empty: the recording's "
+               "/gnss/iono (broadcast_iono), else no L1 iono model"})
     iono_beta: tuple = field(default=(), metadata={"doc": "Klobuchar beta (4 values, s, s/sc...)"})
+    broadcast_iono: bool = field(default=True, metadata={
+        "doc": "use the recording's /gnss/iono α/β when iono_alpha/iono_beta are empty"})
     apply_troposphere: bool = field(default=True, metadata={"doc": "Saastamoinen + Niell"})
     fault_exclusion: bool = field(default=True, metadata={"doc": "chi2 test + exclusion"})
     chi2_pfa: float = field(default=1e-3, metadata={"doc": "false-alarm probability of the test"})
@@ -325,6 +330,23 @@ def calibrated_baro_heights(block: Block, spp: SppResult, settings: SppSettings)
     return t_ns, res.height_filtered_m
 
 
+def klobuchar_coefficients(block: Block, alpha, beta, use_broadcast: bool = True):
+    """(α, β, origin) of the L1 Klobuchar model (IS-GPS-200 §20.3.3.5.2.5): the given ``alpha``/
+    ``beta`` when both hold 4 values (origin ``"settings"``), else, with ``use_broadcast``, those
+    of the last ``/gnss/iono`` message sent before the first ``/gnss/raw`` epoch (or the first
+    one) (origin its source: ``lnav``, ``cnav``, ``rinex``, ``sim``), else (None, None, "none")."""
+    if len(alpha) == 4 and len(beta) == 4:
+        return tuple(map(float, alpha)), tuple(map(float, beta)), "settings"
+    msgs = block.messages.get("/gnss/iono") if use_broadcast else None
+    if not msgs:
+        return None, None, "none"
+    raw = block.messages.get("/gnss/raw") or []
+    t0 = raw[0].stamp_ns if raw else msgs[0].stamp_ns
+    before = [m for m in msgs if m.stamp_ns <= t0]
+    m = before[-1] if before else msgs[0]
+    return tuple(m.alpha), tuple(m.beta), m.source
+
+
 class SppStage:
     """Single-point positioning from ``/gnss/raw`` + ``/gnss/ephemeris`` (optionally
     ``/baro``) as the ``spp`` source, with residuals, DOPs, sky plot and metrics."""
@@ -343,6 +365,13 @@ class SppStage:
         s = self.settings
         raw = block.messages["/gnss/raw"]
         ephs = [e.ephemeris for e in block.messages["/gnss/ephemeris"]]
+        alpha, beta, origin = klobuchar_coefficients(block, s.iono_alpha, s.iono_beta,
+                                                     s.broadcast_iono)
+        if origin not in ("settings", "none"):
+            s = dataclasses.replace(s, iono_alpha=alpha, iono_beta=beta)
+            events = block.products.get("events")
+            if events is not None:
+                events.add(raw[0].stamp_ns, f"spp: Klobuchar α/β from /gnss/iono ({origin})")
         if s.baro_mode != "none" and block.has("/baro"):
             base = run_spp(raw, ephs, SppSettings(**{**s.__dict__, "baro_mode": "none"}))
             bt, bh = calibrated_baro_heights(block, base, s)

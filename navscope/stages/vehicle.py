@@ -31,13 +31,15 @@ Pipeline (:func:`run_vehicle_navigation`, nothing reads ``/truth/*``):
    :func:`estimators.attitude.strapdown.detect_rest`) with and without baro, the loose EKF
    (C-INS attitude initialised from the filter, ZUPT at rest, NHC), the standalone INS.
 
-The ionosphere needs the broadcast α/β: recordings do not carry them yet, so the settings
-``iono_alpha``/``iono_beta`` provide them (empty: no ionospheric correction; the common part goes
-into the clock bias).
+The ionosphere: the broadcast Klobuchar α/β of ``/gnss/iono`` (LNAV page 18, CNAV type 30, a
+RINEX header, the simulator) unless the settings ``iono_alpha``/``iono_beta`` give them
+(:func:`navscope.stages.spp.klobuchar_coefficients`); with neither, no ionospheric correction
+(the common part goes into the clock bias).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -66,6 +68,7 @@ from estimators.ins.along_track import (
 from estimators.sim.baro_model import standard_height_m
 from navscope.pipeline import Block
 from navscope.stages.basic import log_track, origin_of
+from navscope.stages.spp import klobuchar_coefficients
 
 
 @dataclass
@@ -105,8 +108,11 @@ class VehicleSettings:
         "doc": "motion test: seconds above vehicle_speed_mps"})
     loose: bool = field(default=True, metadata={"doc": "also run the 15-state loose EKF"})
     iono_alpha: list = field(default_factory=list, metadata={
-        "doc": "Klobuchar α0..α3 (empty: no ionospheric correction)"})
+        "doc": "Klobuchar α0..α3 (empty: the recording's /gnss/iono when broadcast_iono, else "
+               "no ionospheric correction)"})
     iono_beta: list = field(default_factory=list, metadata={"doc": "Klobuchar β0..β3"})
+    broadcast_iono: bool = field(default=True, metadata={
+        "doc": "use the recording's /gnss/iono α/β when iono_alpha/iono_beta are empty"})
     output_rate_hz: float = field(default=10.0, metadata={"doc": "rate of the logged tracks"})
 
 
@@ -476,6 +482,11 @@ class VehicleStage:
         bt = bp = None
         if baro is not None and len(baro["stamp_ns"]):
             bt, bp = (baro["stamp_ns"] - t0) * 1e-9, baro["pressure_Pa"]
+        alpha, beta, origin = klobuchar_coefficients(block, s.iono_alpha, s.iono_beta,
+                                                     s.broadcast_iono)
+        if origin not in ("settings", "none"):
+            s = dataclasses.replace(s, iono_alpha=list(alpha), iono_beta=list(beta))
+            events.add(t0, f"vehicle: Klobuchar α/β from /gnss/iono ({origin})")
         try:
             nav = run_vehicle_navigation(t, gyro, accel, raw, ephs, s, quat, mag, None, bt, bp)
         except ValueError as exc:

@@ -43,7 +43,7 @@ from recorders.importers.base import (
     gpst_unix_ns_to_utc_ns,
     utc_ns_to_gpst_unix_ns,
 )
-from recorders.messages import Ephemeris, GnssRaw
+from recorders.messages import Ephemeris, GnssRaw, GpsIono
 
 TIME_SYSTEM_TO_GPST_S = {"GPS": 0.0, "GAL": 0.0, "QZS": 0.0, "IRN": 0.0, "BDT": 14.0}
 
@@ -324,7 +324,11 @@ def import_rinex(path: Path, out: Collected, opts: ImportOptions) -> None:
             t_ns = gps_to_utc_ns(e.week, e.toe_s - e.fit_interval_h * 1800.0)
             msgs.append(Ephemeris(int(t_ns), e))
         out.add("/gnss/ephemeris", msgs)
+        if msgs and nav.iono_alpha and nav.iono_beta:
+            first = min(m.stamp_ns for m in msgs)
+            out.add("/gnss/iono", [GpsIono(first, nav.iono_alpha, nav.iono_beta, "rinex")])
         out.note(f"{path.name}: RINEX {nav.version:.2f} nav, {len(msgs)} GPS ephemerides"
+                 + ("" if nav.iono_alpha and nav.iono_beta else ", no GPS Klobuchar α/β")
                  + (f", {nav.skipped_records} records skipped" if nav.skipped_records else "")
                  + ("" if msgs else " (no GPS records)"))
         return

@@ -20,10 +20,19 @@ from recorders import ubx
 from recorders.gps_cnav import is_cnav
 from recorders.importers.base import Collected, ImportOptions
 from recorders.importers.timetag import read_timetag, tagged_path
-from recorders.messages import Ephemeris, GnssRaw, GpsQuality, GpsVelocity, NavSatFix, NmeaSentence
+from recorders.messages import (
+    Ephemeris,
+    GnssRaw,
+    GpsIono,
+    GpsQuality,
+    GpsVelocity,
+    NavSatFix,
+    NmeaSentence,
+)
 
 TOPIC_OF = {NavSatFix: "/gps/fix", GpsVelocity: "/gps/velocity", GpsQuality: "/gps/quality",
-            GnssRaw: "/gnss/raw", Ephemeris: "/gnss/ephemeris", NmeaSentence: "/gps/nmea"}
+            GnssRaw: "/gnss/raw", Ephemeris: "/gnss/ephemeris", GpsIono: "/gnss/iono",
+            NmeaSentence: "/gps/nmea"}
 
 
 def decode_log(data: bytes, pieces: list[tuple[int, int]] | None = None, date=None):
@@ -124,6 +133,15 @@ def import_ubx(path: Path, out: Collected, opts: ImportOptions) -> None:
             if prns:
                 kinds.append(f"{name} for PRN {', '.join(map(str, prns))}")
         out.note(f"{path.name}: GPS ephemerides: {'; '.join(kinds)}")
+    ionos = by_topic.get("/gnss/iono", ([], []))[0]
+    if ionos:
+        sources = "/".join(sorted({i.source.upper() for i in ionos}))
+        out.note(f"{path.name}: Klobuchar α/β: {len(ionos)} broadcast set(s) ({sources}), first "
+                 f"α {_sci(ionos[0].alpha)} β {_sci(ionos[0].beta)}")
     if stats.cnav_bad_crc:
         out.note(f"{path.name}: {stats.cnav_bad_crc} GPS CNAV messages failed their CRC-24Q "
                  "(skipped)")
+
+
+def _sci(values) -> str:
+    return "[" + ", ".join(f"{v:.4g}" for v in values) + "]"
