@@ -200,6 +200,57 @@ def test_heading_state_initialisation_and_zero_rate_update():
         ekf.predict_covariance(0.1, np.array([1.0, 0.0, 0.0]))
         ekf.update_zaru(rate, 0.1)
     assert ekf.x[te.HEAD_RATE] == pytest.approx(rate, rel=0.1)
+    # no GNSS course yet: the attitude filter's heading initialises the state with its own σ
+    ekf.init_heading(np.radians(10.0), np.radians(4.0), sigma_deg=5.0)
+    assert np.degrees(ekf.x[te.HEAD]) == pytest.approx(6.0)
+    assert np.sqrt(ekf.P[te.HEAD, te.HEAD]) == pytest.approx(np.radians(5.0))
+
+
+def test_heading_aid_is_a_gated_scalar_measurement_of_the_heading_error():
+    """ψ_in − ψ_aid = h + n: the Kalman weights of a scalar update, the ±π wrap, nothing before
+    the heading state is initialised, the 5σ gate."""
+    s = te.TightSettings(heading_aid_sigma_deg=4.0)
+    ekf = te.TightEkf(s, (0.76, 0.02, 150.0), te.TightInit(0.76, 0.02, 150.0, speed_mps=10.0))
+    assert not ekf.update_heading_aid(np.radians(10.0), np.radians(0.0))
+    ekf.init_heading(np.radians(179.0), np.radians(175.0))  # h = 4°, σ 3°
+    p0, ra = np.radians(3.0) ** 2, np.radians(4.0) ** 2
+    # the aid says h = ψ_in − ψ_aid = 179° − (−178°) = −3° (wrapped), innovation −7°
+    assert ekf.update_heading_aid(np.radians(179.0), np.radians(-178.0))
+    k = p0 / (p0 + ra)
+    assert np.degrees(ekf.x[te.HEAD]) == pytest.approx(4.0 - 7.0 * k, abs=1e-9)
+    assert ekf.P[te.HEAD, te.HEAD] == pytest.approx((1 - k) * p0, rel=1e-9)
+    h = ekf.x[te.HEAD]
+    assert not ekf.update_heading_aid(np.radians(179.0), np.radians(129.0))  # 50° off: gated
+    assert ekf.x[te.HEAD] == h
+
+
+@pytest.mark.parametrize("use_pr", [False, True])
+def test_a_doppler_pair_updates_the_heading_only_without_pseudoranges(use_pr):
+    """Two Dopplers leave (v, h, cd) to the pseudorange positions when there are pseudoranges
+    (h a consider parameter), and update h without them."""
+    origin = (0.76, 0.02, 150.0)
+    ekf = te.TightEkf(te.TightSettings(), origin, te.TightInit(*origin, speed_mps=12.0))
+    ekf.init_heading(0.3, 0.25)
+    from estimators.earth import ned_to_geodetic
+    from estimators.gnss.geodesy import geodetic_to_ecef, rot_ecef_to_ned
+
+    lat, lon, h = ned_to_geodetic(ekf.x[0:3], *origin)
+    user, rot = geodetic_to_ecef(lat, lon, h), rot_ecef_to_ned(lat, lon)
+    el, az = np.radians([50.0, 30.0]), np.radians([40.0, 250.0])
+    d_ned = np.column_stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), -np.sin(el)])
+    sp = user + 2.2e7 * (d_ned @ rot)
+    n = 2
+    z, hh, R = np.empty(2 * n), np.empty(2 * n), np.empty(2 * n)
+    H = np.empty((2 * n, te.N_STATES))
+    kinds, info = np.empty(2 * n, np.int64), np.empty(3)
+    nr = te._gnss_rows_nb(ekf.x, ekf.P, ekf._origin_arr, np.linalg.norm(sp - user, axis=1), sp,
+                          np.zeros((2, 3)), np.array([100.0, -300.0]), np.array([45.0, 45.0]),
+                          np.zeros(2), np.zeros(2), 2e5, 0.0, 0.2, use_pr, False,
+                          ekf._iono_alpha, ekf._iono_beta, ekf.u_in, 0.0, True,
+                          ekf.heading_sigma_rad, ekf._gnss_prm, z, hh, H, R, kinds, info)
+    dop_rows = kinds[:nr] == 1
+    assert dop_rows.sum() == 2 and bool(info[1])
+    assert np.all(H[:nr][dop_rows, te.HEAD] == 0.0) == use_pr
 
 
 def test_compiled_gnss_rows_match_the_numpy_models():

@@ -46,10 +46,17 @@ Why the heading states: with an uncalibrated car magnetometer the attitude filte
 by tens of degrees and drifts (−30° → −8° over 15 min on urban-drive seed 23); taken as known it
 rotates the propagated track and the Doppler projections. The heading error is initialised from
 the first GNSS course (``course_rad``, SPP velocity while moving straight) and then estimated
-from Dopplers (``∂(α v)/∂h = v·(e_N u_E − e_E u_N)``) when at least three are used — with two,
-(v, h, cd) are not separable from the pair and h is a consider parameter (its σ enters the
-Doppler model noise) — and from pseudorange positions (cross-track ``δṗ = v·(u_E, −u_N)·h``); the
-INS direction and the Doppler projections use ``ψ_in − ĥ``. The input heading is integrated
+from Dopplers (``∂(α v)/∂h = v·(e_N u_E − e_E u_N)``) when at least three are used, or two
+without pseudoranges — with two and pseudoranges, the pair's (v, h, cd) trade-off is left to
+the pseudorange positions and h is a consider parameter there (its σ enters the Doppler model
+noise): measured on urban-drive, the pair's heading rows cut the Doppler-only drift (two
+satellites, 20 seeds: 2.36 → 1.68 % of the distance) but worsen the pseudorange case (40.7 →
+46.6 m); from pseudorange positions (cross-track ``δṗ = v·(u_E, −u_N)·h``); and from the attitude
+filter's own (magnetometer-aided) car heading ``ψ_aid``: ``ψ_in − ψ_aid = h + n``
+(:meth:`TightEkf.update_heading_aid`), one measurement per ``heading_aid_interval_s`` with σ
+``heading_aid_sigma_deg``, since that heading's error (tilt, car iron, dashboard disturbances)
+is correlated over tens of seconds. The INS direction and the Doppler projections use
+``ψ_in − ĥ``. The input heading is integrated
 from the gyro by the vehicle stage, so its error is a smooth drift (rate state ``r``, observed
 at rest by zero angular-rate updates, :meth:`TightEkf.update_zaru`). Until
 that initialisation (and with ``heading_state = False``) the heading is taken as known with the
@@ -183,6 +190,8 @@ class TightSettings:
     zupt_sigma_mps: float = 0.02
     iono_alpha: tuple | None = None
     iono_beta: tuple | None = None
+    heading_aid_sigma_deg: float = 5.0  # attitude-filter heading as a measurement of h
+    heading_aid_interval_s: float = 20.0  # one aid per interval (its error is correlated)
 
     def __post_init__(self):
         if self.measurements not in MEASUREMENT_SETS:
@@ -601,7 +610,7 @@ def _gnss_rows_nb(x, P, origin, pr, sp, sv, dop, cn0, sclk, sdrift, tow, pitch, 
     info[1] = 1.0 if ok_geom else 0.0
     if not (ok_geom or gp[7] == 0.0):
         return nr
-    head_upd = heading_ready and n_dop >= 3
+    head_upd = heading_ready and (n_dop >= 3 or (n_dop >= 2 and not use_pr))
     sig_head = (math.hypot(heading_sigma, math.sqrt(P[HEAD, HEAD]))
                 if heading_ready and not head_upd else heading_sigma)
     for i in range(ns):
@@ -841,23 +850,42 @@ class TightEkf:
         self.accel_feedback_mps2 += self.x[BIAS_RATE]
         self.x[BIAS_RATE] = 0.0
 
-    def init_heading(self, heading_in_rad: float, course_rad: float) -> None:
+    def init_heading(self, heading_in_rad: float, course_rad: float,
+                     sigma_deg: float | None = None) -> None:
         """Initialise the heading-error state from a GNSS course (SPP velocity while moving):
-        ``h = ψ_in − course``, σ ``heading_course_sigma_deg``; from then on h is estimated
-        (Dopplers, pseudorange positions) and only the residual heading noise is modelled."""
+        ``h = ψ_in − course``, σ ``sigma_deg`` (default ``heading_course_sigma_deg``; the
+        attitude filter's heading may stand in for the course, with its own σ); from then on h
+        is estimated (Dopplers, pseudorange positions, heading aids) and only the residual
+        heading noise is modelled."""
         s = self.settings
+        sigma_deg = s.heading_course_sigma_deg if sigma_deg is None else sigma_deg
         self.x[HEAD] = (heading_in_rad - course_rad + math.pi) % (2.0 * math.pi) - math.pi
         self.x[HEAD_RATE] = 0.0
         self.P[HEAD, :] = 0.0
         self.P[:, HEAD] = 0.0
         self.P[HEAD_RATE, :] = 0.0
         self.P[:, HEAD_RATE] = 0.0
-        self.P[HEAD, HEAD] = math.radians(s.heading_course_sigma_deg) ** 2
+        self.P[HEAD, HEAD] = math.radians(sigma_deg) ** 2
         self.P[HEAD_RATE, HEAD_RATE] = math.radians(s.heading_rate_sigma_dps) ** 2
         self.heading_ready = True
         self.heading_sigma_rad = math.radians(s.heading_residual_sigma_deg)
         self._prm[9] = self.heading_sigma_rad
         self._prm[21] = 1.0
+
+    def update_heading_aid(self, heading_in_rad: float, heading_aid_rad: float,
+                           sigma_deg: float | None = None) -> bool:
+        """A car heading (the attitude filter's, magnetometer-aided; or a GNSS course) as a
+        measurement of the heading error: ``ψ_in − ψ_aid = h + n``, σ ``sigma_deg`` (default
+        ``heading_aid_sigma_deg``), gated."""
+        if not self.heading_ready:
+            return False
+        sigma_deg = self.settings.heading_aid_sigma_deg if sigma_deg is None else sigma_deg
+        H = np.zeros(N_STATES)
+        H[HEAD] = 1.0
+        z = self.x[HEAD] + ((heading_in_rad - heading_aid_rad - self.x[HEAD] + math.pi)
+                            % (2.0 * math.pi) - math.pi)
+        used = self._update(z, self.x[HEAD], H, math.radians(sigma_deg) ** 2)
+        return bool(used.any())
 
     def update_zaru(self, heading_rate_in_radps: float, dt: float) -> None:
         """Zero angular-rate update at rest: the input heading's rate over ``dt`` is the heading
@@ -971,10 +999,12 @@ class TightResult(NamedTuple):
 def run_tight_ekf(t_s, inputs: AlongTrackInputs, epochs: list[GnssEpoch], selected_prns,
                   settings: TightSettings, origin_lla, init: TightInit, t_start_s: float,
                   baro_t_s=None, baro_height_m=None, at_rest=None,
-                  course_rad=None) -> TightResult:
+                  course_rad=None, heading_aid_rad=None) -> TightResult:
     """Batch filter from ``t_start_s`` (the IMU-time instant of ``init``) over the IMU samples
     ``t_s`` with the along-track ``inputs``; ``epochs[k]`` uses ``selected_prns[k]``; barometric
-    heights (calibrated, m) at ``baro_t_s`` when given; ``at_rest`` (N,) bool on the IMU samples
+    heights (calibrated, m) at ``baro_t_s`` when given; ``heading_aid_rad`` (N,) the attitude
+    filter's car heading on the IMU samples (NaN: none), used at the filter's GNSS and baro
+    events every ``heading_aid_interval_s``; ``at_rest`` (N,) bool on the IMU samples
     enables the zero-velocity update at the filter steps that end at rest; ``course_rad`` (K,)
     the GNSS course over ground per epoch (NaN when unknown or slower than
     ``heading_init_speed_mps``): the first one initialises the heading-error state."""
@@ -1019,6 +1049,9 @@ def run_tight_ekf(t_s, inputs: AlongTrackInputs, epochs: list[GnssEpoch], select
     ist = np.array([0, int(np.searchsorted(t, t_start_s, side="right")),
                     int(np.searchsorted(ep_sorted, t_start_s, side="right")),
                     int(np.searchsorted(baro_t, t_start_s, side="right"))], np.int64)
+    aid = np.asarray(heading_aid_rad, float) if heading_aid_rad is not None else None
+    last_aid = -np.inf
+    aid_init = False  # the heading state was initialised by the aid, not by a GNSS course
     while True:
         ev = _advance_nb(t, a, u, rest, float(t_start_s), float(t_end), step, n_out, ep_sorted,
                          baro_t, ekf.x, ekf.P, ekf._prm, sig_r, st, ist, u_in, dp, um, out_t,
@@ -1035,8 +1068,13 @@ def run_tight_ekf(t_s, inputs: AlongTrackInputs, epochs: list[GnssEpoch], select
             ekf.u_in = u[kidx]
             pitch = math.asin(max(-1.0, min(1.0, ekf.tilt_along(u[kidx]) - u[kidx, 2])))
             heading = math.atan2(u[kidx, 1], u[kidx, 0])
-            if not ekf.heading_ready and np.isfinite(course[ei]):
-                ekf.init_heading(heading, float(course[ei]))
+            if np.isfinite(course[ei]) and (not ekf.heading_ready or aid_init):
+                if aid_init:  # the first course after an initialisation by the aid
+                    ekf.update_heading_aid(heading, float(course[ei]),
+                                           s.heading_course_sigma_deg)
+                    aid_init = False
+                else:
+                    ekf.init_heading(heading, float(course[ei]))
             heading -= ekf.x[HEAD]
             info = ekf.update_gnss(epochs[ei], selected_prns[ei], pitch, heading, use_pr)
             e_sel[ei], e_pr[ei], e_dop[ei] = info["n_selected"], info["n_pr"], info["n_dop"]
@@ -1046,6 +1084,16 @@ def run_tight_ekf(t_s, inputs: AlongTrackInputs, epochs: list[GnssEpoch], select
             if np.isfinite(baro_h[ist[3]]):
                 baro_used += int(ekf.update_baro(baro_h[ist[3]]))
             ist[3] += 1
+        t_now = float(st[4])
+        if aid is not None and np.isfinite(aid[kidx]) and t_now - last_aid >= \
+                s.heading_aid_interval_s:
+            psi_in = math.atan2(u[kidx, 1], u[kidx, 0])
+            if not ekf.heading_ready:  # no GNSS course yet: the attitude filter's heading
+                ekf.init_heading(psi_in, aid[kidx], s.heading_aid_sigma_deg)
+                aid_init = True
+                last_aid = t_now
+            elif ekf.update_heading_aid(psi_in, aid[kidx]):
+                last_aid = t_now
         st[0:4] = ekf.v_ins, ekf.accel_feedback_mps2, ekf.speed_correction_mps, ekf.accel_now
         st[8] = float(ekf.heading_ready)
         u_in[:] = ekf.u_in

@@ -28,8 +28,10 @@ Pipeline (:func:`run_vehicle_navigation`, nothing reads ``/truth/*``):
    through the car's accelerations (:func:`estimators.ins.along_track.gyro_tilt`, pulled to the
    filter's tilt with ``tilt_gyro_tau_s``), the satellite selection, the tight EKF
    (:func:`estimators.ins.tight_ekf.run_tight_ekf`, ZUPT at the attitude filter's rest flags, else
-   :func:`estimators.attitude.strapdown.detect_rest`) with and without baro, the loose EKF
-   (C-INS attitude initialised from the filter, ZUPT at rest, NHC), the standalone INS.
+   :func:`estimators.attitude.strapdown.detect_rest`; the car heading is the gyros', with the
+   attitude filter's own car heading as a periodic measurement of its error, ``heading_aid``)
+   with and without baro, the loose EKF (C-INS attitude initialised from the filter, ZUPT at
+   rest, NHC), the standalone INS.
 
 The ionosphere: the broadcast Klobuchar α/β of ``/gnss/iono`` (LNAV page 18, CNAV type 30, a
 RINEX header, the simulator) unless the settings ``iono_alpha``/``iono_beta`` give them
@@ -107,6 +109,14 @@ class VehicleSettings:
     vehicle_min_s: float = field(default=10.0, metadata={
         "doc": "motion test: seconds above vehicle_speed_mps"})
     loose: bool = field(default=True, metadata={"doc": "also run the 15-state loose EKF"})
+    heading_aid: bool = field(default=True, metadata={
+        "doc": "the attitude filter's car heading as a measurement of the tight EKF's heading "
+               "error (σ heading_aid_sigma_deg every heading_aid_interval_s)"})
+    heading_aid_sigma_deg: float = field(default=5.0, metadata={
+        "doc": "σ of that heading (deg; the thesis's vehicle filter heading std is 3.3°, and "
+               "its error is correlated: 5° every 20 s were best of 2–8° / 5–60 s)"})
+    heading_aid_interval_s: float = field(default=20.0, metadata={
+        "doc": "one heading aid per interval (s): the filter heading's error is correlated"})
     iono_alpha: list = field(default_factory=list, metadata={
         "doc": "Klobuchar α0..α3 (empty: the recording's /gnss/iono when broadcast_iono, else "
                "no ionospheric correction)"})
@@ -264,6 +274,11 @@ def run_vehicle_navigation(imu_t_s, gyro_frd_radps, accel_frd_mps2, raw: dict, e
         rest0 = np.asarray(at_rest, bool)[:k_att + 1]  # the rest before the filter's start
         bias = gyro[:k_att + 1][rest0].mean(axis=0) if rest0.sum() > 50 else np.zeros(3)
         qq = gyro_tilt(t, qq, gyro, bias, s.tilt_gyro_tau_s, k_att)
+    # the attitude filter's own car heading (before gyro_tilt, which carries the heading with
+    # the gyros)
+    heading_aid = _inputs_with_axes(
+        np.where(valid_q[:, None], q, np.nan), accel, g, axes).heading_rad if s.heading_aid \
+        else None
     inputs = _inputs_with_axes(qq, accel, g, axes)
     inputs = _gyro_heading(inputs, t, qq, gyro, np.asarray(at_rest, bool),
                            int(np.searchsorted(t, t_init)), origin[0])
@@ -280,7 +295,9 @@ def run_vehicle_navigation(imu_t_s, gyro_frd_radps, accel_frd_mps2, raw: dict, e
                             geometry_criterion=s.geometry_criterion,
                             geometry_min_alpha_difference=s.geometry_min_alpha_difference,
                             heading_sigma_deg=s.heading_sigma_deg, iono_alpha=alpha,
-                            iono_beta=beta, ins_speed_rate_hz=s.output_rate_hz)
+                            iono_beta=beta, ins_speed_rate_hz=s.output_rate_hz,
+                            heading_aid_sigma_deg=s.heading_aid_sigma_deg,
+                            heading_aid_interval_s=s.heading_aid_interval_s)
     baro_h = None
     baro_offset = float("nan")
     if baro_t_s is not None and len(baro_t_s):
@@ -302,11 +319,13 @@ def run_vehicle_navigation(imu_t_s, gyro_frd_radps, accel_frd_mps2, raw: dict, e
     course = np.where((spd >= tset.heading_init_speed_mps) & straight & (spp.num_used >= 4),
                       np.arctan2(spp.vel_ned_mps[:, 1], spp.vel_ned_mps[:, 0]), np.nan)
     tight_nobaro = te.run_tight_ekf(t, inputs, epochs, selected, tset, origin, init, t_init,
-                                    at_rest=at_rest, course_rad=course)
+                                    at_rest=at_rest, course_rad=course,
+                                    heading_aid_rad=heading_aid)
     tight = tight_nobaro
     if s.baro and baro_h is not None:
         tight = te.run_tight_ekf(t, inputs, epochs, selected, tset, origin, init, t_init,
-                                 baro_h[0], baro_h[1], at_rest=at_rest, course_rad=course)
+                                 baro_h[0], baro_h[1], at_rest=at_rest, course_rad=course,
+                                 heading_aid_rad=heading_aid)
     # standalone along-track INS
     k0 = int(np.searchsorted(t, t_init))
     v_ins, p_ins = integrate_along_track(t[k0:], inputs.accel_along_mps2[k0:],
