@@ -88,7 +88,11 @@ def render(rrd_path: Path, out_dir: Path, stem: str, settle_s: float = 6.0,
 
 
 def _capture(client, rrd_path, out_dir, stem, settle_s, timeout_s):
-    client.open(str(rrd_path))
+    try:
+        client.open(str(rrd_path))
+    except ConnectionError as exc:  # the viewer died on start (e.g. no Vulkan adapter)
+        raise ViewerUnavailable(f"the headless viewer is gone (no graphics adapter?): {exc}") \
+            from exc
     deadline = time.monotonic() + timeout_s
     state = client.get_state()
     while (state.loading or not state.views) and time.monotonic() < deadline:
