@@ -96,3 +96,46 @@ def test_flags_to_intervals():
     f = np.array([0, 1, 1, 0, 0, 1, 0, 0, 1, 1], bool)
     assert flags_to_intervals(t, f) == [(1.0, 2.0), (5.0, 5.0), (8.0, 9.0)]
     assert flags_to_intervals(t, np.zeros(10, bool)) == []
+
+
+def _car_turning(rng, n=600, pitch_bias_deg=0.0):
+    """A nearly level car through every heading: true attitudes, magnetometer (FRD) of a field
+    attenuated by the car body (soft iron 0.85·(I + ε)) with a 25 % hard iron, and the attitude
+    a filter would report (true plus a body-fixed pitch bias)."""
+    heading = np.linspace(0.0, 6 * np.pi, n)
+    roll, pitch = np.radians(rng.normal(0, 1.0, n)), np.radians(rng.normal(0, 1.0, n))
+    q_true = fr.euler_zyx_to_quat(roll, pitch, heading)
+    soft = 0.85 * np.array([[1.05, 0.01, -0.01], [0.01, 0.97, 0.005], [-0.01, 0.005, 1.02]])
+    hard = np.array([8e-6, -7e-6, 3e-6])
+    b_body = fr.quat_rotate(fr.quat_conjugate(q_true), np.tile(field_ned_T(), (n, 1)))
+    mag = b_body @ soft.T + hard + rng.normal(0, 5e-8, (n, 3))
+    q_est = fr.euler_zyx_to_quat(roll, pitch + math.radians(pitch_bias_deg), heading)
+    return q_true, q_est, mag, hard
+
+
+def _calibrated_dip_deg(cal, mag, q_true):
+    m_ned = fr.quat_rotate(q_true, (mag - cal.hard_iron_frd_T) @ cal.soft_iron_correction.T)
+    return float(np.degrees(np.median(np.arctan2(m_ned[:, 2],
+                                                 np.hypot(m_ned[:, 0], m_ned[:, 1])))))
+
+
+def test_attitude_aided_fit_of_an_attenuating_level_car():
+    """Scale-free: the car's 15 % attenuation no longer tilts the calibrated field (with the
+    reference strength imposed the dip comes out ≈ 4° too steep). Level: the soft iron's third
+    column, which a level car barely observes, is held at identity, and a 1° pitch bias of the
+    aiding attitude still leaves the horizontal hard iron within 0.5 µT."""
+    from estimators.attitude.magcal import fit_hard_iron_with_attitude
+
+    rng = np.random.default_rng(4)
+    q_true, q_est, mag, hard = _car_turning(rng)
+    plain = fit_hard_iron_with_attitude(mag, q_true, B_TOTAL_T, DIP_DEG, soft_iron=True)
+    free = fit_hard_iron_with_attitude(mag, q_true, B_TOTAL_T, DIP_DEG, soft_iron=True,
+                                       scale_free=True, level=True)
+    assert abs(_calibrated_dip_deg(plain, mag, q_true) - DIP_DEG) > 2.5
+    assert abs(_calibrated_dip_deg(free, mag, q_true) - DIP_DEG) < 0.5
+    np.testing.assert_allclose(free.hard_iron_frd_T[:2], hard[:2], atol=0.5e-6)
+    _, q_est, mag, hard = _car_turning(rng, pitch_bias_deg=1.0)
+    held = fit_hard_iron_with_attitude(mag, q_est, B_TOTAL_T, DIP_DEG, soft_iron=True,
+                                       scale_free=True, level=True)
+    np.testing.assert_array_equal(held.soft_iron_correction[:, 2], [0.0, 0.0, 1.0])
+    np.testing.assert_allclose(held.hard_iron_frd_T[:2], hard[:2], atol=0.5e-6)

@@ -156,6 +156,8 @@ def fit_hard_iron_with_attitude(
     reference_dip_deg: float,
     soft_iron: bool = False,
     soft_iron_prior_sigma: float = 0.05,
+    scale_free: bool = False,
+    level: bool = False,
 ) -> AttitudeAidedCalibration:
     """Hard-iron calibration aided by an attitude estimate (our generalisation of eq. 4.7 to a
     device in any attitude, e.g. in a pocket during the calibration turn).
@@ -168,6 +170,16 @@ def fit_hard_iron_with_attitude(
     ``v_k = R_kᵀ·c`` (``c`` from the first stage) for the 3×3 soft iron ``S``, regularised
     towards identity with a prior σ ``soft_iron_prior_sigma`` per element (a single rotation
     axis leaves part of ``S`` unobservable; the prior keeps it at identity there).
+
+    ``scale_free``: the field's strength is unknown (a car body attenuates it by 10–20 %; only its
+    dip is known): ``c_down = |c_NE|·tan(dip)`` from the fitted horizontal part (iterated), and
+    the soft iron is fitted relative to that field, its prior identity. Otherwise ``c_down`` is
+    the reference's, and a uniform attenuation would tilt the calibrated field (measured on a car:
+    dip 65° instead of 59°, heading biased by 2–4°).
+
+    ``level``: the device stays nearly level (a car): the body-down component of ``v`` is then
+    nearly constant, so the soft iron's third column cannot be told from the hard iron; it is
+    held at identity (fitted, it traded 0.13 of the field against 6 µT of hard iron on a car).
     """
     m = np.asarray(mag_frd_T, dtype=float).reshape(-1, 3)
     q = np.asarray(quat_wxyz, dtype=float).reshape(-1, 4)
@@ -185,25 +197,34 @@ def fit_hard_iron_with_attitude(
     for axis in range(3):
         design[axis::3, 2 + axis] = 1.0
     sol, *_ = np.linalg.lstsq(design, rhs, rcond=None)
+    for _ in range(8 if scale_free else 0):  # c_down follows the fitted horizontal strength
+        c_down = math.hypot(sol[0], sol[1]) * math.tan(math.radians(reference_dip_deg))
+        rhs = (m - c_down * e_d).ravel()
+        sol, *_ = np.linalg.lstsq(design, rhs, rcond=None)
     resid = rhs - design @ sol
     hard = sol[2:5].copy()
     correction = np.eye(3)
     if soft_iron:
         c = np.array([sol[0], sol[1], c_down])
-        v = (c[0] * e_n + c[1] * e_e + c[2] * e_d) / reference_field_T  # unit-ish, body axes
-        mn = m / reference_field_T
+        field = float(np.linalg.norm(c)) if scale_free else reference_field_T
+        v = (c[0] * e_n + c[1] * e_e + c[2] * e_d) / field  # unit-ish, body axes
+        mn = m / field
         # σ of the residual in units of |B|: the aiding attitude (≈ 1°) dominates the noise
         w_prior = (0.02 / soft_iron_prior_sigma) ** 2
         a = np.column_stack([v, np.ones(n)])
         reg = np.diag([w_prior, w_prior, w_prior, 0.0])
         s_mat = np.eye(3)
+        free = [0, 1, 3] if level else [0, 1, 2, 3]  # columns of a fitted (S row, h)
         for axis in range(3):
             # m[:, axis] = S[axis]·v + h[axis], prior S[axis] ≈ e_axis
             prior = np.zeros(4)
             prior[axis] = 1.0
-            row = np.linalg.solve(a.T @ a + reg, a.T @ mn[:, axis] + reg @ prior)
+            y = mn[:, axis] - (v[:, 2] * prior[2] if level else 0.0)
+            af, rf = a[:, free], reg[np.ix_(free, free)]
+            row = prior.copy()
+            row[free] = np.linalg.solve(af.T @ af + rf, af.T @ y + rf @ prior[free])
             s_mat[axis] = row[:3]
-            hard[axis] = row[3] * reference_field_T
+            hard[axis] = row[3] * field
         correction = np.linalg.inv(s_mat)
         resid = (m - v @ s_mat.T - hard).ravel()
     return AttitudeAidedCalibration(

@@ -355,6 +355,13 @@ def _first_pass_tilt(t_s, gyro, accel, mag, settings: af.Settings) -> np.ndarray
     return np.concatenate([np.repeat(q, step, axis=0), np.repeat(q[-1:], len(t_s) - n, axis=0)])
 
 
+# fits of the course calibration before the last, outliers dropped after each. Also rejecting
+# on the calibrated field's strength and dip (dashboard fields) was tried: better on seeds 6
+# and 12 (1.57, 2.12° against 2.98, 3.08°), but it dropped whole heading sectors on seed 3
+# (10.1° against 1.98°)
+COURSE_FIT_PASSES = 4
+
+
 def gps_course_calibration(block: Block, t_ns, mag, tilt_quat_wxyz, ref: Reference,
                            s: AttitudeSettings) -> MagCalibration:
     """Vehicle: hard/soft iron from every GPS epoch faster than ``vehicle_calibration_speed_mps``
@@ -390,8 +397,9 @@ def gps_course_calibration(block: Block, t_ns, mag, tilt_quat_wxyz, ref: Referen
     dip = ref.dip_deg if np.isfinite(ref.dip_deg) else 60.0
     keep = np.ones(len(m), bool)
     try:
-        for last in (False, False, True):
-            cal = fit_hard_iron_with_attitude(m[keep], q[keep], total, dip, soft_iron=s.soft_iron)
+        for last in [False] * COURSE_FIT_PASSES + [True]:
+            cal = fit_hard_iron_with_attitude(m[keep], q[keep], total, dip, soft_iron=s.soft_iron,
+                                              scale_free=True, level=True)
             c = MagCalibration(np.asarray(cal.hard_iron_frd_T),
                                np.asarray(cal.soft_iron_correction))
             m_ned = fr.quat_rotate(q, c.apply(m))
