@@ -338,9 +338,17 @@ def vehicle_settings(**overrides) -> Settings:
     best heading on urban-drive with the GPS-course magnetometer calibration: 2.40° RMS on five
     seeds against 3.13° with 2 and 4.38° with 0); the per-sample accelerometer update (a car's
     accelerations do not average out over seconds) with the bias-noise and σ values tuned with
-    it on drives."""
+    it on drives; a σ of the IKF-heading drift rate ḃ of 0.04 °/s (0.1 in the default): with 0.1
+    a dashboard disturbance that passes the interference detector set a large ḃ that then
+    extrapolated while the clean field was gated (urban-drive seed 4: 9.41° RMS; 0.03–0.05 gave
+    2.30–2.31° mean on seeds 0–19 against 2.71°, 0.07 fell back to 2.66°; holdout seeds 20–29
+    2.73 → 2.48°); a σ of the magnetic perturbation I of 2.5° (1.5 in the default): the car's
+    tilt error through sustained accelerations makes a slow magnetic heading error that 1.5°
+    did not cover (normalised heading error RMS 1.79 → 1.20 mean, in [0.5, 2] on 13 → 20 of
+    seeds 0–19 and 8 → 10 of 20–29; heading RMS 2.30 → 2.36° and 2.48 → 2.39°)."""
     return Settings(**{"accel_norm_gain": 1.0, "accel_lowpass_tau_s": 0.0,
                        "gyro_bias_motion_noise_factor": 0.1, "heading_sigma_tilt_factor": 3.0,
+                       "heading_bias_rate_sigma_degps": 0.04, "mag_perturbation_sigma_deg": 2.5,
                        **overrides})
 
 
