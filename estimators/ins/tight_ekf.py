@@ -51,7 +51,12 @@ without pseudoranges — with two and pseudoranges, the pair's (v, h, cd) trade-
 the pseudorange positions and h is a consider parameter there (its σ enters the Doppler model
 noise): measured on urban-drive, the pair's heading rows cut the Doppler-only drift (two
 satellites, 20 seeds: 2.36 → 1.68 % of the distance) but worsen the pseudorange case (40.7 →
-46.6 m); from pseudorange positions (cross-track ``δṗ = v·(u_E, −u_N)·h``); and from the attitude
+46.6 m). That consider σ is at least ``heading_consider_min_sigma_deg`` (3°, the attitude
+filter's p95 heading RMS on urban-drive): the state's σ_h is optimistic (the heading aids below
+have a slow error; on seed 12 σ_h was 0.9° while the car direction was 4–6° off for 300 s), and
+the pair then read the heading error as a speed error (two satellites with pseudoranges, seeds
+0–29: max horizontal 41.4 → 36.1 m mean, better on 25/30; the default case 19.0 → 18.7 m); from
+pseudorange positions (cross-track ``δṗ = v·(u_E, −u_N)·h``); and from the attitude
 filter's own (magnetometer-aided) car heading ``ψ_aid``: ``ψ_in − ψ_aid = h + n``
 (:meth:`TightEkf.update_heading_aid`), one measurement per ``heading_aid_interval_s`` with σ
 ``heading_aid_sigma_deg``, since that heading's error (tilt, car iron, dashboard disturbances)
@@ -192,6 +197,7 @@ class TightSettings:
     iono_beta: tuple | None = None
     heading_aid_sigma_deg: float = 5.0  # attitude-filter heading as a measurement of h
     heading_aid_interval_s: float = 20.0  # one aid per interval (its error is correlated)
+    heading_consider_min_sigma_deg: float = 3.0  # floor of σ_h where h is a consider parameter
 
     def __post_init__(self):
         if self.measurements not in MEASUREMENT_SETS:
@@ -611,7 +617,7 @@ def _gnss_rows_nb(x, P, origin, pr, sp, sv, dop, cn0, sclk, sdrift, tow, pitch, 
     if not (ok_geom or gp[7] == 0.0):
         return nr
     head_upd = heading_ready and (n_dop >= 3 or (n_dop >= 2 and not use_pr))
-    sig_head = (math.hypot(heading_sigma, math.sqrt(P[HEAD, HEAD]))
+    sig_head = (math.hypot(heading_sigma, max(math.sqrt(P[HEAD, HEAD]), gp[8]))
                 if heading_ready and not head_upd else heading_sigma)
     for i in range(ns):
         if not (np.isfinite(dop[i]) and vis[i]):
@@ -796,7 +802,8 @@ class TightEkf:
         self._gnss_prm = np.array([math.radians(s.elevation_mask_deg), s.pseudorange_sigma_m,
                                    s.doppler_sigma_hz, s.cn0_ref_dbhz, s.imu_sync_sigma_s,
                                    s.stationary_speed_mps, s.geometry_min_alpha_difference,
-                                   float(s.geometry_criterion)])
+                                   float(s.geometry_criterion),
+                                   math.radians(s.heading_consider_min_sigma_deg)])
 
     # ---------------------------------------------------------------------------- predict
     def predict_covariance(self, dt: float, u_mean, u_in_mean=None) -> None:
