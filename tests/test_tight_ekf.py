@@ -243,11 +243,17 @@ def test_a_doppler_pair_updates_the_heading_only_without_pseudoranges(use_pr):
     z, hh, R = np.empty(2 * n), np.empty(2 * n), np.empty(2 * n)
     H = np.empty((2 * n, te.N_STATES))
     kinds, info = np.empty(2 * n, np.int64), np.empty(3)
-    nr = te._gnss_rows_nb(ekf.x, ekf.P, ekf._origin_arr, np.linalg.norm(sp - user, axis=1), sp,
-                          np.zeros((2, 3)), np.array([100.0, -300.0]), np.array([45.0, 45.0]),
-                          np.zeros(2), np.zeros(2), 2e5, 0.0, 0.2, use_pr, False,
-                          ekf._iono_alpha, ekf._iono_beta, ekf.u_in, 0.0, True,
-                          ekf.heading_sigma_rad, ekf._gnss_prm, z, hh, H, R, kinds, info)
+    pitch_rad, heading_rad = 0.0, 0.2
+
+    def rows():
+        return te._gnss_rows_nb(ekf.x, ekf.P, ekf._origin_arr, np.linalg.norm(sp - user, axis=1),
+                                sp, np.zeros((2, 3)), np.array([100.0, -300.0]),
+                                np.array([45.0, 45.0]), np.zeros(2), np.zeros(2), 2e5, pitch_rad,
+                                heading_rad, use_pr, False, ekf._iono_alpha, ekf._iono_beta,
+                                ekf.u_in, 0.0, True, ekf.heading_sigma_rad, ekf._gnss_prm, z, hh,
+                                H, R, kinds, info)
+
+    nr = rows()
     dop_rows = kinds[:nr] == 1
     assert dop_rows.sum() == 2 and bool(info[1])
     assert np.all(H[:nr][dop_rows, te.HEAD] == 0.0) == use_pr
@@ -257,15 +263,11 @@ def test_a_doppler_pair_updates_the_heading_only_without_pseudoranges(use_pr):
     s = ekf.settings
     for floor_deg in (s.heading_consider_min_sigma_deg, 6.0):
         ekf._gnss_prm[8] = np.radians(floor_deg)
-        te._gnss_rows_nb(ekf.x, ekf.P, ekf._origin_arr, np.linalg.norm(sp - user, axis=1), sp,
-                         np.zeros((2, 3)), np.array([100.0, -300.0]), np.array([45.0, 45.0]),
-                         np.zeros(2), np.zeros(2), 2e5, 0.0, 0.2, use_pr, False,
-                         ekf._iono_alpha, ekf._iono_beta, ekf.u_in, 0.0, True,
-                         ekf.heading_sigma_rad, ekf._gnss_prm, z, hh, H, R, kinds, info)
+        assert rows() == nr
         sig_h = (np.hypot(ekf.heading_sigma_rad, max(np.sqrt(ekf.P[te.HEAD, te.HEAD]),
                                                      np.radians(floor_deg)))
                  if use_pr else ekf.heading_sigma_rad)
-        model = 12.0 * np.cos(el) * np.abs(np.sin(az - 0.2)) * sig_h
+        model = ekf.x[te.V_AT] * np.cos(el) * np.abs(np.sin(az - heading_rad)) * sig_h
         r_dop = (te.LAMBDA_L1_M * s.doppler_sigma_hz) ** 2 + model ** 2
         # (rtol: the filter's elevation/azimuth are of the Sagnac-rotated line of sight)
         np.testing.assert_allclose(R[:nr][kinds[:nr] == 1], r_dop, rtol=1e-4)
