@@ -15,7 +15,7 @@ Public API::
         -> TightResult
     BaroCalibration.fit(gps_t_s, gps_height_m, baro_t_s, baro_height_m, window_s)
 
-State (13, ``x``), units and models::
+State (14, ``x``), units and models::
 
     0:3 p   position, local curvilinear NED about ``origin_lla`` (m)       ṗ = v·u(θ, ψ) + w_p
     3   v   true along-track speed (m/s)                          first-order GM (σ_v, τ_v)
@@ -29,6 +29,7 @@ State (13, ``x``), units and models::
     10  ρ_E levelling error about east (rad)
     11  h   heading error of the car direction ψ_in − ψ (rad)   ḣ = r + w (random walk w)
     12  r   heading error rate (rad/s, the attitude filter's gyro-z bias residual)  GM (σ_r, τ_r)
+    13  δ   error of the calibrated barometric height (m)       random walk from σ_δ0
 
 Why the levelling states (not in the thesis, which takes pitch as known): the attitude filter's
 tilt error rotates both the specific force and the car direction, so the along-track
@@ -76,7 +77,16 @@ Measurements:
   :mod:`estimators.gnss.atmosphere`);
 - satellite-corrected Doppler (eq. 6.25), in m/s: ``λ·f + e·v_sat − c·δṫ_sat = α·v − cd + n`` with
   ``α = e_NED·u = cos E cos θ cos(Az − ψ) + sin E sin θ`` (Doppler positive when approaching);
-- optional barometric height on p_D: ``h0 − h_baro = p_D + n``.
+- optional barometric height on p_D: ``h0 − h_baro = p_D − δ + n``. The barometer is calibrated
+  on the first minute of GNSS heights (:class:`BaroCalibration`), which leaves that minute's
+  GNSS height error in it (σ ``baro_offset_sigma_m``; on urban-drive seeds 0, 1, 15 and 28 it
+  made the baro-aided height worse than the unaided one), and the weather drifts the pressure:
+  δ is a state, refined by the pseudoranges over the drive, a random walk of
+  ``baro_offset_random_walk_m_rths`` (0.03 m/√s; the simulator's weather walk of 0.5 hPa/√h is
+  0.07 m/√s, which let δ follow the slow errors of two satellites' pseudorange heights: p95
+  vertical 3.27 → 3.54 m mean on seeds 0–19). Measured on urban-drive seeds 0–29, all
+  satellites: p95 vertical 2.73 / 3.40 → 2.35 / 2.20 m mean (seeds 0–19 / 20–29), ≤ 5 m on
+  27 → 30 of 30; horizontal unchanged.
 
 Closed loop: after every update the speed bias is fed back into the INS speed integrator
 (``v_INS −= b̂``, ``b̂ = 0``) and the bias rate into its acceleration (``a −= d̂``, ``d̂ = 0``) — both
@@ -134,12 +144,13 @@ from .along_track import AlongTrackInputs
 
 _numba_cache.drop_stale(__file__, _pvt_kernel.__file__)  # the kernels call _pvt_kernel's
 
-N_STATES = 13
+N_STATES = 14
 (P_N, P_E, P_D, V_AT, SF, BIAS, BIAS_RATE, CLK_BIAS, CLK_DRIFT, TILT_N, TILT_E, HEAD,
- HEAD_RATE) = range(13)
+ HEAD_RATE, BARO_OFFSET) = range(14)
 STATE_NAMES = ("p_n_m", "p_e_m", "p_d_m", "v_at_mps", "speed_scale_factor", "speed_bias_mps",
                "speed_bias_rate_mps2", "clock_bias_m", "clock_drift_mps", "tilt_north_rad",
-               "tilt_east_rad", "heading_error_rad", "heading_error_rate_radps")
+               "tilt_east_rad", "heading_error_rad", "heading_error_rate_radps",
+               "baro_offset_m")
 G_MPS2 = 9.80665
 LAMBDA_L1_M = C_MPS / F_L1_HZ
 
@@ -184,6 +195,8 @@ class TightSettings:
     tilt_tau_s: float = 200.0  # its correlation time (gyro in-run bias, ErrorModel)
     imu_sync_sigma_s: float = 0.0058
     baro_sigma_m: float = 1.5
+    baro_offset_sigma_m: float = 3.0  # σ of δ after the first-minute calibration (0: none)
+    baro_offset_random_walk_m_rths: float = 0.03  # its drift (m/√s; module docstring)
     measurements: str = "doppler+pseudorange"
     geometry_criterion: bool = True
     geometry_min_alpha_difference: float = 0.2
@@ -439,6 +452,7 @@ def _predict_nb(x, P, dt, u, ui, prm):
     x[TILT_E] *= at
     x[HEAD] += x[HEAD_RATE] * phi[HEAD, HEAD_RATE]
     x[HEAD_RATE] *= ah
+    q[BARO_OFFSET, BARO_OFFSET] = prm[22] ** 2 * dt
     P[:, :] = phi @ P @ phi.T + q
 
 
@@ -766,7 +780,8 @@ class TightEkf:
                                                       math.radians(s.tilt_sigma_deg)**2,
                                                       math.radians(s.tilt_sigma_deg)**2,
                                                       math.radians(30.0)**2,
-                                                      math.radians(s.heading_rate_sigma_dps)**2])
+                                                      math.radians(s.heading_rate_sigma_dps)**2,
+                                                      s.baro_offset_sigma_m**2])
         self.v_ins = init.speed_mps  # closed-loop INS speed integrator (m/s)
         self.accel_feedback_mps2 = 0.0  # accumulated bias-rate feedback
         self.speed_correction_mps = 0.0  # accumulated speed-bias feedback (for logging)
@@ -787,7 +802,8 @@ class TightEkf:
                               s.heading_tau_s, c[0], c[1], c[2], q1[0, 1], q1[1, 1],
                               math.radians(s.tilt_sigma_deg), s.tilt_tau_s,
                               math.radians(s.heading_rate_sigma_dps), s.heading_rate_tau_s,
-                              math.radians(s.heading_random_walk_dps_rths), 0.0])
+                              math.radians(s.heading_random_walk_dps_rths), 0.0,
+                              s.baro_offset_random_walk_m_rths])
         self.heading_ready = False  # heading-error state initialised from the GNSS course
         # unmodelled heading error: unknown (heading_unknown_sigma_deg) until the heading state
         # is initialised from a GNSS course, when the state is on
@@ -921,9 +937,11 @@ class TightEkf:
         self._feedback()
 
     def update_baro(self, height_m: float) -> bool:
+        """Calibrated barometric height (m): ``h0 − h_baro = p_D − δ + n``, gated."""
         H = np.zeros(N_STATES)
         H[P_D] = 1.0
-        used = self._update(self.origin[2] - height_m, self.x[P_D], H,
+        H[BARO_OFFSET] = -1.0
+        used = self._update(self.origin[2] - height_m, self.x[P_D] - self.x[BARO_OFFSET], H,
                             self.settings.baro_sigma_m**2)
         return bool(used[0])
 
