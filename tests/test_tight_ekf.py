@@ -63,32 +63,36 @@ def test_baro_aiding_improves_vertical(drive):
     assert np.percentile(np.abs(ev), 95) < 6.0
 
 
-def test_baro_offset_state_takes_what_the_pseudorange_heights_disown():
+def _baro_only_ekf(known_state: int) -> te.TightEkf:
+    """A filter at rest at the origin with one of p_D / δ known to 5 cm, after 50 barometer
+    readings 3 m above the origin."""
+    origin = (0.76, 0.02, 150.0)
+    ekf = te.TightEkf(te.TightSettings(baro_sigma_m=0.5), origin,
+                      te.TightInit(*origin, speed_mps=0.0))
+    ekf.P[known_state, known_state] = 0.05 ** 2
+    for _ in range(50):
+        assert ekf.update_baro(origin[2] + 3.0)
+    return ekf
+
+
+@pytest.mark.parametrize("known, moved, expected_m", [(te.P_D, te.BARO_OFFSET, 3.0),
+                                                      (te.BARO_OFFSET, te.P_D, -3.0)])
+def test_baro_offset_state_takes_what_the_pseudorange_heights_disown(known, moved, expected_m):
     """h0 − h_baro = p_D − δ + n: with the height known (pseudoranges, here a tight p_D) a
     barometer reading 3 m high becomes δ ≈ +3 m and leaves p_D; with δ known the same reading
-    moves p_D; the offset drifts as a random walk between updates."""
-    origin = (0.76, 0.02, 150.0)
-    s = te.TightSettings(baro_sigma_m=0.5)
-    init = te.TightInit(*origin, speed_mps=0.0)
-    for known in ("height", "offset"):
-        ekf = te.TightEkf(s, origin, init)
-        if known == "height":
-            ekf.P[te.P_D, te.P_D] = 0.05 ** 2
-        else:
-            ekf.P[te.BARO_OFFSET, te.BARO_OFFSET] = 0.05 ** 2
-        for _ in range(50):
-            assert ekf.update_baro(origin[2] + 3.0)
-        if known == "height":
-            assert ekf.x[te.BARO_OFFSET] == pytest.approx(3.0, abs=0.1)
-            assert abs(ekf.x[te.P_D]) < 0.1
-        else:
-            assert ekf.x[te.P_D] == pytest.approx(-3.0, abs=0.1)  # 3 m up
-            assert abs(ekf.x[te.BARO_OFFSET]) < 0.1
+    moves p_D 3 m up (p_D ≈ −3 m)."""
+    ekf = _baro_only_ekf(known)
+    assert ekf.x[moved] == pytest.approx(expected_m, abs=0.1)
+    assert abs(ekf.x[known]) < 0.1
+
+
+def test_baro_offset_is_a_random_walk_between_updates():
+    ekf = _baro_only_ekf(te.P_D)
     p0 = ekf.P[te.BARO_OFFSET, te.BARO_OFFSET]
     for _ in range(100):
         ekf.predict_covariance(1.0, np.array([1.0, 0.0, 0.0]))
     assert ekf.P[te.BARO_OFFSET, te.BARO_OFFSET] - p0 == pytest.approx(
-        100.0 * s.baro_offset_random_walk_m_rths ** 2, rel=1e-9)
+        100.0 * ekf.settings.baro_offset_random_walk_m_rths ** 2, rel=1e-9)
 
 
 def test_zupt_holds_the_speed_at_stops(drive):

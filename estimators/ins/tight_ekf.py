@@ -195,7 +195,8 @@ class TightSettings:
     tilt_tau_s: float = 200.0  # its correlation time (gyro in-run bias, ErrorModel)
     imu_sync_sigma_s: float = 0.0058
     baro_sigma_m: float = 1.5
-    baro_offset_sigma_m: float = 3.0  # σ of δ after the first-minute calibration (0: none)
+    baro_offset_sigma_m: float = 3.0  # σ of δ after the first-minute calibration (m; 0 and a
+    # zero random walk: the calibration taken as exact)
     baro_offset_random_walk_m_rths: float = 0.03  # its drift (m/√s; module docstring)
     measurements: str = "doppler+pseudorange"
     geometry_criterion: bool = True
