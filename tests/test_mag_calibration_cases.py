@@ -2,8 +2,9 @@
 
 Hand-held walk without receiver fixes (the AGPS-like stream's first fix comes at 31 s, GPS is
 dropped at 30 s): the magnetic reference must come from navscope's own SPP position, and a
-soft-iron fit the calibration turn cannot observe must fall back to hard iron only. Before both
-fixes the filter heading drifted by > 100° and the PNS ended 200 m off on this seed."""
+soft-iron fit the calibration turn cannot observe must fall back to hard iron only, and the
+whole walk's tilt-aided fit then calibrates the soft iron. Before the first two fixes the filter
+heading drifted by > 100° and the PNS ended 200 m off on this seed."""
 
 from __future__ import annotations
 
@@ -41,22 +42,30 @@ def test_reference_from_spp_and_implausible_soft_iron_rejected(handheld):
     block, sink = run(handheld)
     est = estimate(block, AttitudeSettings())  # the stage's estimate, SPP product in the block
     assert np.isfinite(est.reference.total_T) and 40 < est.reference.dip_deg < 80  # WMM, Toulouse
-    assert "hard iron only" in est.calibration.note
+    assert "hard iron only" in est.notes[0]  # the turn fit
+    # then the whole walk's tilt-aided fit, which sees the pocket and ear poses
+    assert "re-calibrated on the whole walk" in est.calibration.note
     sv = np.linalg.svd(est.calibration.soft_iron_correction, compute_uv=False)
     assert sv.max() <= 1.3 and sv.min() >= 1 / 1.3
-    # the calibrated field keeps its magnitude in every pose (pocket, hand, ear)
+    # the calibrated field keeps its magnitude in every pose (pocket, hand, ear): measured
+    # 0.45 % (p95), 5 % with the turn fit alone
     ratio = est.result.field_ratio[np.isfinite(est.result.field_ratio)]
-    assert np.percentile(np.abs(ratio - 1.0), 95) < 0.06
+    assert np.percentile(np.abs(ratio - 1.0), 95) < 0.015
     m = sink.metrics
-    assert m["/metrics/pns/walking_direction_error_mean_deg"] < 10.0
-    assert m["/metrics/pns/max_2d_error_m"] < 40.0
+    assert m["/metrics/pns/walking_direction_error_mean_deg"] < 6.0  # measured 4.1°
+    assert m["/metrics/pns/max_2d_error_m"] < 15.0  # measured 9.8 m (15.1 m with the turn fit)
 
 
 def test_with_the_soft_iron_forced_the_heading_fails(handheld):
-    """The same run with the plausibility bound disabled reproduces the failure it guards."""
-    _, sink = run(handheld, {"attitude": {"soft_iron_max_deviation": 1e9}})
-    # (about 30° since the low-passed tilt update: ≥ 2× the bound the calibrated run meets)
+    """The same run with the plausibility bound disabled and the turn fit alone reproduces the
+    failure the bound guards; the whole walk's tilt-aided fit, started from that implausible
+    soft iron, repairs it."""
+    forced = {"soft_iron_max_deviation": 1e9}
+    _, sink = run(handheld, {"attitude": {**forced, "pedestrian_tilt_calibration": False}})
+    # (about 27° since the low-passed tilt update: ≥ 2× the bound the calibrated run meets)
     assert sink.metrics["/metrics/pns/walking_direction_error_mean_deg"] > 20.0
+    _, sink = run(handheld, {"attitude": forced})
+    assert sink.metrics["/metrics/pns/walking_direction_error_mean_deg"] < 6.0  # measured 4.2°
 
 
 @pytest.fixture(scope="module")

@@ -139,3 +139,66 @@ def test_attitude_aided_fit_of_an_attenuating_level_car():
                                        scale_free=True, level=True)
     np.testing.assert_array_equal(held.soft_iron_correction[:, 2], [0.0, 0.0, 1.0])
     np.testing.assert_allclose(held.hard_iron_frd_T[:2], hard[:2], atol=0.5e-6)
+
+
+def _phone_poses(rng, n=3000, level_only=False, disturbed_share=0.0):
+    """A phone held in the hand, put in a pocket, held at the ear (tilts 0 / −75 / 70° pitch,
+    roll 0 / 60 / −20°) while its holder turns; MTi-like iron (hard 5 % of |B|, soft 3 % / 1.5 %)
+    and 0.2 % noise. Returns (mag, true down in body axes, hard iron, soft iron)."""
+    pose = np.zeros(n, int) if level_only else rng.integers(0, 3, n)
+    roll = np.radians(np.array([0.0, 60.0, -20.0]))[pose] + 0.05 * rng.standard_normal(n)
+    pitch = np.radians(np.array([5.0, -75.0, 70.0]))[pose] + 0.05 * rng.standard_normal(n)
+    q = fr.euler_zyx_to_quat(roll, pitch, rng.uniform(-np.pi, np.pi, n))
+    body = fr.quat_rotate(fr.quat_conjugate(q), np.tile(field_ned_T(), (n, 1)))
+    off = 0.015 * rng.standard_normal(3)
+    soft = np.eye(3) + np.diag(0.03 * rng.standard_normal(3))
+    soft[0, 1] = soft[1, 0] = off[0]
+    soft[0, 2] = soft[2, 0] = off[1]
+    soft[1, 2] = soft[2, 1] = off[2]
+    hard = 0.05 * B_TOTAL_T * rng.standard_normal(3)
+    mag = body @ soft.T + hard + 0.002 * B_TOTAL_T * rng.standard_normal((n, 3))
+    bad = rng.random(n) < disturbed_share
+    mag[bad] += 0.3 * B_TOTAL_T * fr.quat_rotate(q[bad], np.tile([0.0, 1.0, 0.0], (bad.sum(), 1)))
+    down = fr.quat_rotate(fr.quat_conjugate(q), np.tile([0.0, 0.0, 1.0], (n, 1)))
+    return mag, down, hard, soft, bad
+
+
+def _tilted(down, rng, sigma_deg):
+    """The down vector of a tilt estimate with ``sigma_deg`` of error per axis."""
+    err = fr.rotvec_to_quat(np.radians(sigma_deg) * rng.standard_normal(down.shape))
+    return fr.quat_rotate(err, down)
+
+
+@pytest.mark.parametrize("disturbed_share", [0.0, 0.1])
+def test_tilt_aided_fit_recovers_the_iron_of_a_phone_moved_between_poses(disturbed_share):
+    """Strength and dip with the tilt only (no heading, which is random here): hard and soft
+    iron recovered to the noise, with 0.5° tilt errors, and with 10 % of the samples disturbed
+    by a 30 % field (the robust loss)."""
+    from estimators.attitude.magcal import fit_iron_with_tilt
+
+    rng = np.random.default_rng(21)
+    mag, down, hard, soft, bad = _phone_poses(rng, disturbed_share=disturbed_share)
+    cal = fit_iron_with_tilt(mag, _tilted(down, rng, 0.5), B_TOTAL_T, DIP_DEG)
+    np.testing.assert_allclose(cal.hard_iron_frd_T, hard, atol=0.005 * B_TOTAL_T)
+    np.testing.assert_allclose(cal.soft_iron_correction @ soft, np.eye(3), atol=0.01)
+    b = apply_ellipsoid(mag[~bad], cal)
+    assert np.sqrt(np.mean((np.linalg.norm(b, axis=1) / B_TOTAL_T - 1.0) ** 2)) < 0.004
+    raw = np.linalg.norm(mag[~bad], axis=1) / B_TOTAL_T - 1.0
+    assert np.sqrt(np.mean(raw**2)) > 0.03  # the iron was real
+    dip = np.degrees(np.arcsin(np.einsum("ij,ij->i", b, down[~bad])
+                               / np.linalg.norm(b, axis=1)))
+    assert abs(np.median(dip) - DIP_DEG) < 0.2
+
+
+def test_tilt_aided_fit_of_a_level_phone_keeps_the_unobserved_iron_at_its_prior():
+    """One pose (the phone level in the hand) observes the horizontal iron, not the vertical
+    soft iron: those parameters stay at the prior (here identity) instead of wandering."""
+    from estimators.attitude.magcal import fit_iron_with_tilt
+
+    rng = np.random.default_rng(22)
+    mag, down, hard, soft, _ = _phone_poses(rng, level_only=True)
+    cal = fit_iron_with_tilt(mag, _tilted(down, rng, 0.5), B_TOTAL_T, DIP_DEG)
+    np.testing.assert_allclose(cal.hard_iron_frd_T[:2], hard[:2], atol=0.02 * B_TOTAL_T)
+    assert abs(cal.soft_iron_correction[2, 2] - 1.0) < 0.05
+    with pytest.raises(ValueError, match="fewer than 20"):
+        fit_iron_with_tilt(mag[:10], down[:10], B_TOTAL_T, DIP_DEG)

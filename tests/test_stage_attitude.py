@@ -296,3 +296,41 @@ def test_gyro_heading_removes_the_turn_on_bias_of_the_whole_rest(seed):
     err_init = np.degrees(np.linalg.norm(res.static_gyro_bias_frd_radps - b_true))
     assert err_rest < 0.1  # °/s: 10 s of 1 °/s per-sample noise, three axes
     assert err_rest < err_init
+
+
+@pytest.fixture(scope="module")
+def handheld_runs(tmp_path_factory):
+    """A hand-held walk (device moved between hand, pocket and ear) replayed with the
+    pedestrian tilt-aided calibration on and off."""
+    d = tmp_path_factory.mktemp("handheld")
+    mcap = d / "handheld.mcap"
+    assert main(["simulate", "handheld-walk", "-o", str(mcap), "--duration", "120",
+                 "--seed", "1"]) == 0
+    runs = {}
+    for on in (True, False):
+        rrd = d / f"tilt-{on}.rrd"
+        assert main(["replay", str(mcap), "--save", str(rrd), "--set", "spp.enabled=false",
+                     "--set", "receiver.enabled=false", "--set", "pns.enabled=false",
+                     "--set", f"attitude.pedestrian_tilt_calibration={str(on).lower()}"]) == 0
+        runs[on] = RrdData(rrd)
+    return runs
+
+
+def test_tilt_aided_calibration_of_a_hand_held_phone(handheld_runs):
+    """The calibration turn sees the phone level in the hand only; its fit left the soft iron
+    unobserved and the pocket and ear poses showed the field a few % off, flagged as
+    interference on a walk without any. The whole-walk fit from strength and dip removes most
+    of those false flags and the heading error that the gyro-only stretches built up."""
+    import pyarrow.compute as pc
+
+    on, off = handheld_runs[True], handheld_runs[False]
+    tbl = on.store.reader(index="time", contents="/events").to_arrow_table()
+    texts = " ".join(str(x) for x in pc.list_flatten(tbl.column("/events:TextLog:text"))
+                     .to_pylist())
+    assert "re-calibrated on the whole walk" in texts
+
+    def flagged(data):
+        return float(np.mean(data.series("/attitude/filter/interference_detected").values))
+
+    assert flagged(on) < 0.5 * flagged(off)
+    assert _metric(on, "filter_rmse_deg") < 0.6 * _metric(off, "filter_rmse_deg")

@@ -9,6 +9,8 @@
 - :func:`fit_hard_iron_with_attitude`: hard iron from any calibration turn when an attitude
   estimate (levelling + gyro) is available — works in a pocket, where one rotation axis leaves the
   ellipsoid unconstrained;
+- :func:`fit_iron_with_tilt`: hard and soft iron from the field's strength and dip with a tilt
+  estimate only, over a whole walk whose device changes tilt (heading errors do not enter);
 - :func:`detect_interference`: per-sample flags and intervals from the field magnitude and the dip
   angle against the reference (the same compiled detector the attitude filter runs per sample).
 
@@ -35,6 +37,7 @@ __all__ = [
     "detect_interference",
     "fit_ellipsoid",
     "fit_hard_iron_with_attitude",
+    "fit_iron_with_tilt",
     "fit_horizontal_ellipse",
     "flags_to_intervals",
 ]
@@ -233,6 +236,103 @@ def fit_hard_iron_with_attitude(
         residual_rms_T=float(np.sqrt(np.mean(resid**2))),
         soft_iron_correction=correction,
     )
+
+
+def fit_iron_with_tilt(
+    mag_frd_T,
+    down_frd,
+    reference_field_T: float,
+    reference_dip_deg: float,
+    hard_iron0_frd_T=None,
+    soft_iron0=None,
+    prior_sigma: float = 0.1,
+    noise_sigma: float = 0.01,
+    robust_k: float = 2.0,
+    passes: int = 4,
+) -> EllipsoidCalibration:
+    """Hard + symmetric soft iron from the field's strength and dip alone, aided by the tilt
+    (our addition; heading-free, so a heading error or a rotation-only disturbance of the aiding
+    attitude does not enter).
+
+    With ``b_k = W·(m_k − h)`` and ``d_k`` the body-frame down unit vector of the tilt estimate,
+    the residuals are ``|b_k|/|B| − 1`` and ``b_k·d_k/|B| − sin(dip)`` (units of the field, σ
+    ``noise_sigma``: 0.5° of tilt error ≈ 0.009). Gauss–Newton (``scipy.optimize.least_squares``)
+    over the 9 parameters, ``passes`` times re-weighted (Cauchy weights ``1/(1 + (r/kσ)²)``,
+    ``k`` = ``robust_k``: magnitude/dip disturbances drop out), with a quadratic prior towards
+    (``hard_iron0_frd_T``, ``soft_iron0``) of σ ``prior_sigma`` (relative; the hard iron's in
+    units of ``|B|``) that holds what the device's orientations leave unobserved. A symmetric
+    ``W`` removes the rotation that neither residual sees. Needs the device in several tilts (a
+    phone moved between hand, pocket and ear); a level turn observes only the horizontal iron,
+    and a thigh pocket's swing and turns leave an ellipsoid axis nearly free, along which the
+    fit can still run away (simulated pocket walks: a singular value of ``W`` down to 0.1) —
+    check the result's plausibility. ``residual_rms_T``: RMS of the magnitude residual (T).
+    """
+    from scipy.optimize import least_squares
+
+    m = np.asarray(mag_frd_T, dtype=float).reshape(-1, 3)
+    d = np.asarray(down_frd, dtype=float).reshape(-1, 3)
+    ok = np.isfinite(m).all(axis=1) & np.isfinite(d).all(axis=1)
+    m, d = m[ok], d[ok] / np.linalg.norm(d[ok], axis=1, keepdims=True)
+    n = m.shape[0]
+    if n < 20:
+        raise ValueError("tilt-aided iron fit: fewer than 20 samples")
+    field = float(reference_field_T)
+    sin_dip = math.sin(math.radians(reference_dip_deg))
+    h0 = np.zeros(3) if hard_iron0_frd_T is None else np.asarray(hard_iron0_frd_T, float)
+    w0 = np.eye(3) if soft_iron0 is None else np.asarray(soft_iron0, float)
+    iu = np.triu_indices(3)
+    x0 = np.concatenate([h0 / field, (0.5 * (w0 + w0.T))[iu]])
+    mn = m / field
+    pairs = list(zip(*iu, strict=True))
+
+    def unpack(x):
+        w = np.zeros((3, 3))
+        w[iu] = x[3:]
+        return x[:3], w + np.triu(w, 1).T
+
+    def data_residuals(x):
+        h, w = unpack(x)
+        b = (mn - h) @ w.T
+        return np.concatenate([np.linalg.norm(b, axis=1) - 1.0,
+                               np.einsum("ij,ij->i", b, d) - sin_dip])
+
+    def data_jacobian(x):
+        h, w = unpack(x)
+        u = mn - h
+        b = u @ w.T
+        nb = np.linalg.norm(b, axis=1, keepdims=True)
+        jac = np.zeros((2 * n, x.size))
+        jac[:n, :3] = -(b / nb) @ w
+        jac[n:, :3] = -d @ w
+        for col, (i, j) in enumerate(pairs, start=3):  # ∂b/∂W_ij of a symmetric W
+            db = np.zeros_like(b)
+            db[:, i] += u[:, j]
+            if i != j:
+                db[:, j] += u[:, i]
+            jac[:n, col] = np.einsum("ij,ij->i", b, db) / nb[:, 0]
+            jac[n:, col] = np.einsum("ij,ij->i", d, db)
+        return jac
+
+    x = x0.copy()
+    weight = np.ones(2 * n)
+    for _ in range(passes):
+        sw = np.sqrt(weight) / noise_sigma
+
+        def residuals(x, sw=sw):
+            return np.concatenate([sw * data_residuals(x), (x - x0) / prior_sigma])
+
+        def jacobian(x, sw=sw):
+            return np.vstack([sw[:, None] * data_jacobian(x), np.eye(x.size) / prior_sigma])
+
+        sol = least_squares(residuals, x, jac=jacobian, x_scale=0.05)
+        x = sol.x
+        r = np.abs(data_residuals(x)) / noise_sigma
+        weight = 1.0 / (1.0 + (r / robust_k) ** 2)
+    h, w = unpack(x)
+    if not sol.success or np.any(np.linalg.eigvalsh(w) <= 0):
+        raise ValueError("tilt-aided iron fit did not converge to a positive-definite soft iron")
+    resid = np.linalg.norm((m - h * field) @ w.T, axis=1) - field
+    return EllipsoidCalibration(h * field, w, field, float(np.sqrt(np.mean(resid**2))))
 
 
 def apply_ellipsoid(mag_frd_T, cal: EllipsoidCalibration) -> np.ndarray:

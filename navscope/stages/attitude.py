@@ -27,6 +27,11 @@ Pipeline (nothing here reads ``/truth/*`` or simulator settings):
    ``vehicle_calibration_speed_mps`` over the whole drive (:func:`gps_course_calibration`; the
    street corner's gyro-strapdown heading drifts and covers one corner only), the references
    are re-learnt over the drive, and the filter runs again. The filter itself never reads GPS.
+   A pedestrian re-fits (``pedestrian_tilt_calibration``, replay): a first pass gives the tilt,
+   and hard + soft iron are fitted over the whole walk to the field's strength and dip alone
+   (:func:`tilt_calibration`; heading-free), kept when it removes most of the walk's
+   inconsistency with the reference field: a phone moved between hand, pocket and ear shows the
+   soft iron that the level turn in the hand at the start did not.
 5. The filter (batch, compiled), the ``single_gyro`` design on the same data, and the optional
    peers (``imufusion`` with magnetic rejection, ``vqf``) when importable, on the same calibrated
    field.
@@ -49,7 +54,11 @@ import numpy as np
 from estimators import frames as fr
 from estimators.attitude import filter as af
 from estimators.attitude.leveling import initial_attitude_quat
-from estimators.attitude.magcal import fit_hard_iron_with_attitude, flags_to_intervals
+from estimators.attitude.magcal import (
+    fit_hard_iron_with_attitude,
+    fit_iron_with_tilt,
+    flags_to_intervals,
+)
 from estimators.attitude.strapdown import estimate_static_gyro_bias, integrate_gyro
 from estimators.earth import normal_gravity_mps2
 from navscope.pipeline import Block, require
@@ -101,6 +110,17 @@ class AttitudeSettings:
         "doc": "vehicle GPS calibration: GPS epochs faster than this (m/s) give the course"})
     vehicle_calibration_min_epochs: int = field(default=60, metadata={
         "doc": "vehicle GPS calibration: fewest usable GPS epochs (else the turn fit stands)"})
+    pedestrian_tilt_calibration: bool = field(default=True, metadata={
+        "doc": "pedestrian: re-fit hard and soft iron on the whole walk from the field's strength "
+               "and dip with a first filter pass's tilt (heading-free), kept when the walk then "
+               "agrees with the reference field (tilt_calibration_min_gain), and run the "
+               "filter again"})
+    tilt_calibration_min_gain: float = field(default=0.7, metadata={
+        "doc": "pedestrian tilt-aided calibration: kept when it removes at least this fraction "
+               "of the walk's share inconsistent with the reference field (real disturbances "
+               "stay inconsistent under any calibration)"})
+    tilt_calibration_rate_hz: float = field(default=5.0, metadata={
+        "doc": "pedestrian tilt-aided calibration: samples per second of the walk fitted"})
     soft_iron_max_deviation: float = field(default=0.3, metadata={
         "doc": "a soft-iron fit whose correction has a singular value outside [1/(1+d), 1+d] "
                "is implausible (a turn that leaves it unobservable): hard iron only"})
@@ -282,6 +302,16 @@ def _rough_attitude(t_s, gyro, accel, end):
     return integrate_gyro(t_s[:end], gyro[:end], q0, bias), sb
 
 
+def implausible_soft_iron(correction, s: AttitudeSettings) -> str:
+    """Why a soft-iron correction is implausible (a singular value outside
+    [1/(1+d), 1+d], d = ``soft_iron_max_deviation``: a fit the data left unobserved), else ""."""
+    sv = np.linalg.svd(correction, compute_uv=False)
+    lim = 1.0 + s.soft_iron_max_deviation
+    if sv.max() > lim or sv.min() < 1.0 / lim:
+        return f"singular values {sv.min():.2f}–{sv.max():.2f}"
+    return ""
+
+
 def calibrate_mag(t_s, gyro, accel, mag, ref: Reference, s: AttitudeSettings,
                   mode: str = "pedestrian") -> MagCalibration:
     """Attitude-aided hard/soft-iron fit on the calibration turn at the start (module doc); a
@@ -315,11 +345,9 @@ def calibrate_mag(t_s, gyro, accel, mag, ref: Reference, s: AttitudeSettings,
     try:
         cal = fit_hard_iron_with_attitude(mag[:k_end][ok], q[:k_end][ok], total, dip,
                                           soft_iron=soft)
-        sv = np.linalg.svd(cal.soft_iron_correction, compute_uv=False)
-        lim = 1.0 + s.soft_iron_max_deviation
-        if soft and (sv.max() > lim or sv.min() < 1.0 / lim):
-            fallback = (f"; soft-iron fit implausible (singular values {sv.min():.2f}–"
-                        f"{sv.max():.2f}): hard iron only")
+        why = implausible_soft_iron(cal.soft_iron_correction, s) if soft else ""
+        if why:
+            fallback = f"; soft-iron fit implausible ({why}): hard iron only"
             cal = fit_hard_iron_with_attitude(mag[:k_end][ok], q[:k_end][ok], total, dip)
     except (np.linalg.LinAlgError, ValueError) as exc:
         return MagCalibration(note=f"calibration failed: {exc}")
@@ -353,6 +381,65 @@ def _first_pass_tilt(t_s, gyro, accel, mag, settings: af.Settings) -> np.ndarray
     q = af.run_attitude_filter(down(t_s), down(gyro), down(accel), down(mag),
                                settings).ikf_quat_wxyz
     return np.concatenate([np.repeat(q, step, axis=0), np.repeat(q[-1:], len(t_s) - n, axis=0)])
+
+
+TILT_FIT_MAX_SAMPLES = 6000
+"""Most samples the tilt-aided fit uses (spread evenly; 20 min at 5 Hz): its cost stays bounded
+on long walks."""
+
+
+def _consistent_share(mag_cal, down_frd, total_T, dip_deg, settings: af.Settings) -> float:
+    """Share of samples whose calibrated field agrees with the reference within the interference
+    detector's tolerances (magnitude ratio, dip)."""
+    ok = np.isfinite(mag_cal).all(axis=1) & np.isfinite(down_frd).all(axis=1)
+    norm = np.linalg.norm(mag_cal[ok], axis=1)
+    dip = np.degrees(np.arcsin(np.clip(np.einsum("ij,ij->i", mag_cal[ok], down_frd[ok])
+                                       / np.maximum(norm, 1e-30), -1.0, 1.0)))
+    good = ((np.abs(norm / total_T - 1.0) <= settings.interference_ratio_tol)
+            & (np.abs(dip - dip_deg) <= settings.interference_dip_tol_deg))
+    return float(good.mean()) if good.size else 0.0
+
+
+def tilt_calibration(t_s, mag, tilt_quat_wxyz, cal: MagCalibration, total_T: float,
+                     dip_deg: float, s: AttitudeSettings, settings: af.Settings
+                     ) -> MagCalibration:
+    """Pedestrian: hard + soft iron over the whole walk from the field's strength and dip with a
+    first pass's tilt (:func:`estimators.attitude.magcal.fit_iron_with_tilt`, prior: ``cal``).
+    The calibration turn at the start sees one pose (a phone held level in the hand): its fit
+    leaves the soft iron unobserved, and every later pose (pocket, ear) then showed the field
+    3–6 % off and was flagged as interference. Kept (``calibrated``) only when it is plausible
+    and it removes at least ``tilt_calibration_min_gain`` of the share of the walk inconsistent
+    with the reference field (the interference detector's tolerances; hand-held walks: 16–93 %
+    consistent → 98–100 %). A thigh pocket's swing and turns leave the fit ill-posed and a walk
+    with real disturbances stays inconsistent: there the fit gained less (80–93 % → 87–93 % on
+    pocket and indoor walks, heading slightly worse) and the turn fit stands; the note says why."""
+    step = max(_decimation(t_s, s.tilt_calibration_rate_hz),
+               -(-len(t_s) // TILT_FIT_MAX_SAMPLES))
+    q = tilt_quat_wxyz[::step]
+    m = mag[::step]
+    down = fr.quat_rotate(fr.quat_conjugate(q), np.tile([0.0, 0.0, 1.0], (len(q), 1)))
+    try:
+        fit = fit_iron_with_tilt(m, down, total_T, dip_deg, cal.hard_iron_frd_T,
+                                 cal.soft_iron_correction)
+    except ValueError as exc:
+        return MagCalibration(note=f"tilt-aided calibration failed ({exc}): the turn fit stands")
+    why = implausible_soft_iron(fit.soft_iron_correction, s)
+    if why:
+        return MagCalibration(note=f"tilt-aided calibration implausible (soft-iron {why}): "
+                                   "the turn fit stands")
+    new = MagCalibration(np.asarray(fit.hard_iron_frd_T), np.asarray(fit.soft_iron_correction),
+                         (float(t_s[0]), float(t_s[-1])), fit.residual_rms_T)
+    before = _consistent_share(cal.apply(m), down, total_T, dip_deg, settings)
+    after = _consistent_share(new.apply(m), down, total_T, dip_deg, settings)
+    if (1.0 - after) > (1.0 - s.tilt_calibration_min_gain) * (1.0 - before):
+        return MagCalibration(note=f"tilt-aided calibration not better enough (field consistent "
+                                   f"with the reference on {100 * after:.0f} % of the walk, "
+                                   f"{100 * before:.0f} % before): the turn fit stands")
+    new.calibrated = True
+    new.note = (f"magnetometer re-calibrated on the whole walk from the field's strength and dip "
+                f"(tilt-aided): field consistent with the reference on {100 * before:.0f} → "
+                f"{100 * after:.0f} % of the walk")
+    return new
 
 
 # fits of the course calibration before the last, outliers dropped after each. Also rejecting
@@ -409,11 +496,10 @@ def gps_course_calibration(block: Block, t_ns, mag, tilt_quat_wxyz, ref: Referen
                 keep = err <= max(3.0 * np.median(err[keep]), math.radians(1.0))
     except (np.linalg.LinAlgError, ValueError) as exc:
         return MagCalibration(note=f"GPS course calibration failed ({exc}): the turn fit stands")
-    sv = np.linalg.svd(c.soft_iron_correction, compute_uv=False)
-    lim = 1.0 + s.soft_iron_max_deviation
-    if sv.max() > lim or sv.min() < 1.0 / lim:
-        return MagCalibration(note=f"GPS course calibration implausible (soft-iron singular "
-                                   f"values {sv.min():.2f}–{sv.max():.2f}): the turn fit stands")
+    why = implausible_soft_iron(c.soft_iron_correction, s)
+    if why:
+        return MagCalibration(note=f"GPS course calibration implausible (soft-iron {why}): the "
+                                   "turn fit stands")
     t_used = (t_ns[k[ok]] - t_ns[0]) / 1e9
     c.window_s = (float(t_used[0]), float(t_used[-1]))
     norm = np.linalg.norm(c.apply(m[keep]), axis=1)
@@ -623,6 +709,17 @@ def estimate(block: Block, s: AttitudeSettings) -> AttitudeEstimate:
                          f"dip {learnt[1]:.1f}°")
             kwargs.update(reference_field_T=learnt[0], reference_dip_deg=learnt[1],
                           mag_hard_iron_frd_T=tuple(cal.hard_iron_frd_T),
+                          mag_soft_iron_correction=tuple(cal.soft_iron_correction.ravel()))
+            settings = make(**kwargs)
+    if (mode == "pedestrian" and has_mag and s.pedestrian_tilt_calibration
+            and np.isfinite(total) and np.isfinite(dip)):
+        tilt_q = _first_pass_tilt(t_s, gyro, accel, mag_in, settings)
+        tcal = tilt_calibration(t_s, mag, tilt_q, cal, float(total), float(dip), s, settings)
+        notes.append(tcal.note)
+        if tcal.calibrated:
+            cal = tcal
+            mag_cal = cal.apply(mag)
+            kwargs.update(mag_hard_iron_frd_T=tuple(cal.hard_iron_frd_T),
                           mag_soft_iron_correction=tuple(cal.soft_iron_correction.ravel()))
             settings = make(**kwargs)
     # the compiled filters release the GIL: the single-gyro filter and the peers run beside
