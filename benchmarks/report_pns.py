@@ -14,7 +14,10 @@ stored-class calibration on the full pocket-walk with GPS), ``frequency`` (step 
 periodogram FREQ RMS against the held 2-step and the window-matched truth, the Appendix D table:
 estimator × window, frequency error vs truth and correlation with the true speed), ``features``
 (feature-selection correlations), ``person`` (walker A vs B coefficients and cross-use),
-``reference`` (calibration on the noisy GPS Doppler speed vs the true speed), ``ins``, ``real``.
+``reference`` (calibration on the noisy GPS Doppler speed vs the true speed), ``ins`` (over
+``--seeds``: C-INS / E-INS / PNS one minute after a static alignment, at rest and walking,
+§6.3.2), ``real`` (walk_0827: calibration on the RTK speed of the first 40 s of walking, then
+distance error and 2-D error of the PNS track against RTK, constrained and automatic modes).
 
 Every figure is produced by running the replay pipeline (the same stages as ``navscope replay``)
 on ``navscope simulate`` recordings with a sink that only keeps the metrics; scoring reads truth,
@@ -34,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import tempfile
 from pathlib import Path
@@ -43,22 +47,25 @@ from scipy import ndimage
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchlib import MetricSink  # noqa: E402
+from benchlib import REAL_WALK, MetricSink, quiet_cli  # noqa: E402
 
+from estimators import frames as fr  # noqa: E402
+from estimators.earth import geodetic_to_ned  # noqa: E402
+from estimators.ins import strapdown_ned as sd  # noqa: E402
 from estimators.pedestrian import features as fe  # noqa: E402
+from estimators.pedestrian import placement as pl  # noqa: E402
 from estimators.pedestrian import speed_model as sm  # noqa: E402
 from estimators.pedestrian import step_frequency as sf  # noqa: E402
+from estimators.pedestrian.dead_reckoning import dead_reckon  # noqa: E402
 from navscope import config, stages  # noqa: E402
-from navscope.cli import main as cli  # noqa: E402
 from navscope.pipeline import Pipeline  # noqa: E402
 from navscope.source import Drop, load, open_recording  # noqa: E402
 from navscope.stages import pns as pns_stage  # noqa: E402
+from navscope.stages.attitude import imu_frd  # noqa: E402
+from navscope.stages.basic import to_enu  # noqa: E402
 
 FAST = ["spp.enabled=false", "receiver.enabled=false", "attitude.peers=false",
         "attitude.single_gyro=false", "baro.enabled=false"]
-
-
-
 
 
 def simulate(workdir: Path, scenario: str, seed: int, duration=None, sets=()) -> Path:
@@ -71,7 +78,7 @@ def simulate(workdir: Path, scenario: str, seed: int, duration=None, sets=()) ->
             args += ["--duration", str(duration)]
         for s in sets:
             args += ["--set", s]
-        cli(args)
+        quiet_cli(args)
     return path
 
 
@@ -298,13 +305,134 @@ def section_reference(w, seed):
           f"{_dist_err(mg, data):+.2f} % (thesis: 1 % vs 27 %)")
 
 
-def section_ins(_w, _seed):
-    print("\n## C-INS / E-INS / PNS one-minute comparison: not produced by this report "
-          "(estimators/ins/ is being written concurrently; no comparison wired here yet)")
+def _true_ne(block, t_ns):
+    """True north, east (m, the shared ENU origin) at ``t_ns`` (scoring only)."""
+    tr = block.columns["/truth/state"]
+    tt = np.asarray(tr["stamp_ns"], np.int64)
+    ok = np.isfinite(tr["lat_deg"])
+    enu = to_enu(block, tr["lat_deg"][ok], tr["lon_deg"][ok], tr["height_m"][ok])
+    return np.interp(t_ns, tt[ok], enu[:, 1]), np.interp(t_ns, tt[ok], enu[:, 0])
 
 
-def section_real(_w, _seed):
-    print("\n## real walk_0827: not produced by this report yet (see the report notes)")
+def ins_minute(block, start_s: float, minute_s: float = 60.0, alignment_s: float = 10.0):
+    """Horizontal error (m) after ``minute_s`` of C-INS, E-INS and PNS started together at
+    ``start_s`` (s from the recording start, after ``alignment_s`` at rest: the ``ins`` stage's
+    static alignment, :mod:`navscope.stages.ins_static`): each one's displacement since the
+    start minus the true one. C-INS integrates the gyros, E-INS takes the attitude filter's
+    attitude, the PNS is the stage's track (GPS used for its calibration and offset only)."""
+    t_ns, t_s, gyro, accel, _ = imu_frd(block)
+    t_s = t_s - t_s[0]
+    k_al = int(np.searchsorted(t_s, start_s - alignment_s))
+    k0 = int(np.searchsorted(t_s, start_s))
+    k1 = int(np.searchsorted(t_s, start_s + minute_s))
+    tr = block.columns["/truth/state"]
+    i0 = int(np.searchsorted(tr["stamp_ns"], t_ns[k0]))
+    lat, lon, h = (math.radians(tr["lat_deg"][i0]), math.radians(tr["lon_deg"][i0]),
+                   float(tr["height_m"][i0]))
+    q_att = np.asarray(block.products["attitude"]["quat_wxyz_frd2ned"], float)
+    psi = math.radians(float(fr.device_heading_deg(q_att[k0 - 1][None])[0]))
+    al = sd.align_static(gyro[k_al:k0], accel[k_al:k0], lat, psi, h)
+    st = sd.NavState(lat, lon, h, np.zeros(3), al.quat_wxyz_frd2ned)
+    sl = slice(k0, k1 + 1)
+    tracks = {"C-INS": sd.mechanize_ned(t_s[sl], gyro[sl], accel[sl], st,
+                                        al.gyro_bias_frd_radps, al.accel_bias_frd_mps2),
+              "E-INS": sd.mechanize_ned(t_s[sl], gyro[sl], accel[sl], st, 0.0,
+                                        al.accel_bias_frd_mps2, quat_wxyz_frd2ned=q_att[sl])}
+    n_t, e_t = _true_ne(block, t_ns[[k0, k1]])
+    true_d = np.array([n_t[1] - n_t[0], e_t[1] - e_t[0]])
+    out = {}
+    for name, trk in tracks.items():
+        ne = geodetic_to_ned(trk.lat_rad[[0, -1]], trk.lon_rad[[0, -1]], trk.height_m[[0, -1]],
+                             lat, lon, h)[:, :2]
+        out[name] = float(np.linalg.norm(ne[1] - ne[0] - true_d))
+    pos = block.products["pns"]["pos_ned_m"]
+    out["PNS"] = float(np.linalg.norm(pos[k1, :2] - pos[k0, :2] - true_d))
+    out["walked_m"] = float(np.linalg.norm(true_d))
+    return out
+
+
+def section_ins(w, seeds):
+    """§6.3.2: one minute of classical INS (gyro attitude), INS with the drift-free attitude and
+    the PNS on the same data, at rest (``static``, 75 s) and walking (``pocket-walk``, 300 s:
+    10 s at rest for the alignment, the calibration turn, then walking; the PNS calibrated on
+    the GPS of the whole recording, as the thesis's protocol allows), over ``seeds``."""
+    print(f"\n## C-INS / E-INS / PNS, one minute after a 10 s static alignment (seeds "
+          f"{', '.join(map(str, seeds))}; thesis walking: 950 / 90 / 5 m)")
+    for scenario, duration in (("static", 75), ("pocket-walk", 300)):
+        rows = []
+        for seed in seeds:
+            mcap = simulate(w, scenario, seed, duration)
+            _met, block = replay(mcap)
+            r = ins_minute(block, 10.0)
+            rows.append([r["C-INS"], r["E-INS"], r["PNS"]])
+            print(f"- {scenario} seed {seed}: C-INS {r['C-INS']:.1f} m, E-INS {r['E-INS']:.1f} m,"
+                  f" PNS {r['PNS']:.2f} m (true displacement {r['walked_m']:.0f} m)  "
+                  f"[`{cmd(mcap, (), ())}`]")
+        c, e, p = np.mean(rows, axis=0)
+        ratio = f", E-INS / PNS {e / p:.0f}" if p > 0.01 else " (the PNS does not move at rest)"
+        print(f"- **{scenario}, mean over {len(seeds)} seeds: C-INS {c:.0f} m, E-INS {e:.1f} m, "
+              f"PNS {p:.2f} m; C-INS / E-INS {c / e:.1f}{ratio}** (thesis walking: 10.6 and 18)")
+
+
+REAL_CALIBRATION_S = 40.0
+"""Issue 6, real data: the speed model is calibrated on the RTK speed of the first 40 s of
+walking of walk_0827; GPS is dropped after them."""
+
+
+def section_real(w, _seed):
+    """walk_0827 (hand-held, real): calibrate on the RTK speed of the first 40 s of walking (GPS
+    dropped after them: the device-to-walking offset and the initial position come from those
+    40 s of NAV-PVT), then the distance error over the rest and the 2-D error of the PNS track,
+    dead-reckoned from the RTK position at the calibration end, against RTK. Reported, not
+    tuned to."""
+    if not REAL_WALK.is_dir():
+        print(f"\n## real walk_0827: skipped ({REAL_WALK} not present)")
+        return
+    mcap = w / "walk_0827.mcap"
+    if not mcap.exists():
+        quiet_cli(["import", str(REAL_WALK), "-o", str(mcap)])
+    _met, block = replay(mcap)
+    pns = block.products["pns"]
+    t0 = block.start_ns
+    walk0 = (pns["t_ns"][pns["walking"]][0] - t0) / 1e9
+    cal_end = walk0 + REAL_CALIBRATION_S
+    drops = [f"/gps/**@{cal_end:.0f}:", f"/gnss/**@{cal_end:.0f}:"]
+    tr = block.columns["/truth/state"]
+    tt = (np.asarray(tr["stamp_ns"], np.int64) - t0) / 1e9
+    v_rtk = np.hypot(tr["vel_ned_mps"][:, 0], tr["vel_ned_mps"][:, 1])
+    cal = tt <= cal_end
+    print(f"\n## real walk_0827 (hand-held, {tt[-1] - tt[0]:.0f} s of RTK): walking from "
+          f"{walk0:.1f} s, speed model calibrated on the RTK speed of {walk0:.0f}–{cal_end:.0f} s,"
+          f" GPS dropped after it")
+    priors = pns_stage.load_placement_priors("default")
+    for mode in ("auto", "constrained"):
+        sets = [f"pns.mode={mode}"]
+        met, block = replay(mcap, drops, sets)
+        pns = block.products["pns"]
+        t = (pns["t_ns"] - t0) / 1e9
+        feats = (pns["mean_mps2"], pns["freq_hz"], pns["std_mps2"])
+        print(f"- walking direction {pns.get('mode')} (`pns.mode={mode}`); the stage's own track "
+              f"(NAV-PVT speed calibration, prior): distance error after the GPS "
+              f"{m(met, 'distance_error_no_gps_pct'):+.1f} %, max 2-D "
+              f"{m(met, 'max_2d_error_m'):.1f} m  [`{cmd(mcap, drops, sets)}`]")
+        rest = t >= cal_end
+        n_t, e_t = _true_ne(block, pns["t_ns"][rest])
+        d_rtk = float(np.sum(np.hypot(np.diff(n_t), np.diff(e_t))))
+        k0 = int(np.flatnonzero(rest)[0])
+        az = np.radians(pns["walking_heading_deg"][k0:])
+        for label, prior in (("least squares", None),
+                             ("shipped prior (trunk)", priors.get(pl.TRUNK) if priors else None)):
+            model = sm.calibrate_speed_model(t, *feats, tt[cal], v_rtk[cal],
+                                             walking=pns["walking"], prior=prior)
+            speed = np.where(pns["walking"], model.speed_mps(*feats), 0.0)
+            d = sm.distance_m(t[rest], speed[rest])
+            north, east = dead_reckon(t[k0:], speed[k0:], np.nan_to_num(az), n_t[0], e_t[0])
+            err = np.hypot(north - n_t, east - e_t)
+            print(f"  - RTK calibration, {label} {np.round(model.coefficients, 3)}: distance "
+                  f"error {100 * (d - d_rtk) / d_rtk:+.1f} % over {d_rtk:.0f} m "
+                  f"({t[-1] - cal_end:.0f} s); 2-D error max {err.max():.1f} m "
+                  f"({100 * err.max() / d_rtk:.1f} % of the distance), final {err[-1]:.1f} m, "
+                  f"p95 {np.percentile(err, 95):.1f} m")
 
 
 PRIOR_SEEDS = (1001, 1002, 1003, 1004)
@@ -478,7 +606,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--workdir", default=None, help="where simulated recordings are cached")
     ap.add_argument("--seeds", type=int, nargs="+", default=None,
-                    help="seeds of the calibration and collinearity sections (default: --seed)")
+                    help="seeds of the calibration, collinearity and ins sections (default: "
+                         "--seed)")
     ap.add_argument("--only", nargs="*", choices=sorted(SECTIONS))
     ap.add_argument("--write-prior", metavar="PATH", default=None,
                     help="regenerate the speed-model prior file and exit")
@@ -492,7 +621,7 @@ def main(argv=None) -> int:
         for name in args.only or list(SECTIONS):
             if name == "distance":
                 section_distance(work, args.seed, Path(tmp) / "profiles")
-            elif name in ("calibration", "collinearity"):
+            elif name in ("calibration", "collinearity", "ins"):
                 SECTIONS[name](work, args.seeds or [args.seed])
             else:
                 SECTIONS[name](work, args.seed)
