@@ -195,3 +195,13 @@ def test_placement_model_uses_each_class_and_prior_per_class():
     speed = model.speed_mps(*x.T, placement)
     np.testing.assert_allclose(speed[::2], model.models[pl.LEG].speed_mps(*x[::2].T))
     np.testing.assert_allclose(speed[1::2], trunk_prior.model.speed_mps(*x[1::2].T))
+
+
+def test_stair_speed_is_one_tread_per_step_and_intervals_are_closed():
+    v = sm.stair_speed_mps(np.array([1.9, np.nan]), 0.28)
+    assert v[0] == pytest.approx(0.532) and np.isnan(v[1])
+    assert 0.25 <= sm.STAIR_GOING_M <= 0.32  # building-code range of the tread
+    t = np.array([0.0, 1.0, 2.0, 3.0, 4.0, 5.0])
+    assert sm.in_intervals(t, [(1.0, 2.0), (4.0, 4.5)]).tolist() == [False, True, True, False,
+                                                                   True, False]
+    assert not sm.in_intervals(t, []).any()

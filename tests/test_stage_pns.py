@@ -304,3 +304,51 @@ def test_gps_reference_keeps_fixes_whose_receiver_reports_no_hdop():
     ref = pns_stage.gps_reference(block, pns_stage.PnsStageSettings())
     assert ref.reliable[:5].all() and not ref.reliable[5:].any()
     assert ref.rejected["HDOP"] == 5
+
+
+def test_stair_speed_model_on_the_barometer_floor_changes(tmp_path):
+    """indoor-walk climbs one floor and comes back down: inside the barometer's floor changes
+    the level-walking model reads the stair gait as a brisk walk (measured ≈ 1.2 m/s against
+    0.55 m/s of true horizontal speed); one tread per step brings it within 15 %."""
+    from navscope import config, stages
+    from navscope.pipeline import Pipeline
+    from navscope.source import load, open_recording
+
+    path = tmp_path / "indoor.mcap"
+    assert main(["simulate", "indoor-walk", "-o", str(path), "--duration", "300",
+                 "--seed", "2"]) == 0
+    sets = ["spp.enabled=false", "receiver.enabled=false", "attitude.peers=false",
+            "attitude.single_gyro=false", "hybrid.enabled=false", "aiding.enabled=false",
+            "live_hybrid.enabled=false", "acquisition.enabled=false"]
+    out = {}
+    for going in (0.28, 0.0):
+        block = load(open_recording(path), [])
+        Pipeline(stages.ALL, config.load_overrides(None, [*sets, f"pns.stairs_going_m={going}"])
+                 ).run([block], _NullSink())
+        out[going] = block.products["pns"]
+    truth = block.columns["/truth/state"]
+    pns = out[0.28]
+    t = np.asarray(pns["t_ns"])
+    v = np.asarray(truth["vel_ned_mps"])
+    t_tr = np.asarray(truth["stamp_ns"])
+    v_h = np.interp(t, t_tr, np.hypot(v[:, 0], v[:, 1]))
+    climbing = np.interp(t, t_tr, np.abs(v[:, 2])) > 0.3  # on the flights (truth)
+    assert climbing.sum() >= 500  # ≥ 5 s of stairs in this walk
+    stairs = np.asarray(pns["stairs"])
+    assert stairs[climbing].mean() >= 0.9  # the floor changes cover the flights
+    assert stairs.mean() <= 0.15  # and little else
+    true_m = v_h[climbing].sum()
+    with_model = np.asarray(pns["speed_mps"])[climbing].sum()
+    level_only = np.asarray(out[0.0]["speed_mps"])[climbing].sum()
+    assert abs(with_model / true_m - 1.0) <= 0.15, (with_model, true_m)
+    assert level_only / true_m >= 1.6, (level_only, true_m)
+    assert not np.asarray(out[0.0]["stairs"]).any()
+    scale = np.asarray(pns["feature_scale"])
+    assert np.all(scale[~stairs] == 1.0) and np.median(scale[stairs]) < 0.7
+
+
+class _NullSink:
+    """Discards everything a stage logs (the products are what this test reads)."""
+
+    def __getattr__(self, name):
+        return lambda *a, **k: None

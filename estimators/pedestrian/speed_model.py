@@ -400,3 +400,27 @@ class SpeedClassTable:
     def from_dict(cls, d: dict) -> SpeedClassTable:
         models = [None if m is None else LinearSpeedModel.from_dict(m) for m in d["models"]]
         return cls(list(map(float, d["edges_hz"])), models, str(d.get("profile", "default")))
+
+
+STAIR_GOING_M = 0.28
+"""Typical stair going (tread depth, m): building codes put it at 0.25–0.32 m (with a 0.15–0.19 m
+rise); 0.28 m is the common design value."""
+
+
+def stair_speed_mps(freq_hz, going_m: float = STAIR_GOING_M) -> np.ndarray:
+    """Horizontal speed on stairs (m/s): one tread per step, ``v = FREQ·going``.
+
+    The level-walking models above read the stair gait (a high step frequency, strong vertical
+    accelerations) as a brisk walk: 1.1–1.4 m/s where the walker climbs at 0.5 m/s. On stairs the
+    horizontal progress per step is fixed by the tread, not by the gait. ``freq_hz``: step
+    frequency (Hz, the FREQ feature); NaN stays NaN."""
+    return np.asarray(freq_hz, float) * float(going_m)
+
+
+def in_intervals(time_s, intervals_s) -> np.ndarray:
+    """Mask of the samples ``time_s`` (s) inside any ``(start_s, end_s)`` interval (closed)."""
+    t = np.asarray(time_s, float)
+    mask = np.zeros(t.shape, bool)
+    for a, b in intervals_s:
+        mask |= (t >= a) & (t <= b)
+    return mask

@@ -11,6 +11,9 @@ Logged: ``/baro/height_m`` (raw, filtered), ``/baro/altitude_std_m`` (standard a
 uncalibrated), ``/baro/bias_m`` (value, sigma), ``/baro/vertical_speed_mps``, floor changes as
 ``/events`` lines "baro: floor change +1 (+3.9 m) ...", metrics ``/metrics/baro/...`` against
 ``/truth/state`` (height RMS / p95 / max, floor changes detected and true).
+``block.products["baro"]``: ``stamp_ns``, ``height_m`` (filtered), ``calibrated``,
+``vertical_speed_mps``, ``floor_changes_ns`` ((start, end) of each floor change; the PNS's
+stair speed model reads them).
 """
 
 from __future__ import annotations
@@ -121,7 +124,10 @@ class BaroStage:
                            f"baro: floor change {fc.floors:+d} ({fc.height_change_m:+.1f} m in "
                            f"{fc.end_s - fc.start_s:.0f} s)")
         block.products["baro"] = {"stamp_ns": t_ns, "height_m": h_f, "calibrated": calibrated,
-                                  "vertical_speed_mps": res.vertical_speed_mps}
+                                  "vertical_speed_mps": res.vertical_speed_mps,
+                                  "floor_changes_ns": [(t0 + int(fc.start_s * 1e9),
+                                                        t0 + int(fc.end_s * 1e9))
+                                                       for fc in res.floor_changes]}
         self.metrics = {"floor_changes_detected": float(len(res.floor_changes))}
         if block.has("/truth/state"):
             self._score(block, t_ns, h_f, calibrated, res.floor_changes)

@@ -11,7 +11,9 @@ walking heading with the gyro-only device heading in place of the filter heading
 the 2 s circular mean of ``wrap(gyro − filter)``), so the heading-bias states describe the
 gyro drift and the attitude-filter walking heading (the PNS heading) aids them while the field is
 clean. In the PNS unconstrained mode, or without a gyro-only source, ψ_p is the PNS walking
-heading and there is no heading aiding. The filter starts at the PNS start position (replay:
+heading and there is no heading aiding. On the stairs the PNS found (barometric floor
+changes) the features are scaled by the PNS ``feature_scale``, so the hybrid's speed model gives
+the stair speed there. The filter starts at the PNS start position (replay:
 the PNS anchors itself on the first fixes) with σ ``sigma_init_pos_m``.
 
 Deviations from the thesis's filter (documented in :mod:`estimators.hybrid.loose_ped_ekf`):
@@ -306,8 +308,12 @@ class HybridStage:
         coefs = pns.get("coefficients")
         coef = (np.asarray(coefs, float) if isinstance(coefs, np.ndarray) and
                 np.asarray(coefs).shape == (3,) else None)
-        inp = HybridInputs((t_ns - t_ns[0]) / 1e9, pns["mean_mps2"], pns["freq_hz"],
-                           pns["std_mps2"], np.asarray(pns["walking"], bool),
+        # on stairs the PNS speed is FREQ·going: the features scaled by its ratio to the
+        # PNS model's speed give the hybrid's model that speed, its coefficient errors scaled too
+        k = np.asarray(pns.get("feature_scale", np.ones(t_ns.size)), float)
+        inp = HybridInputs((t_ns - t_ns[0]) / 1e9, np.asarray(pns["mean_mps2"]) * k,
+                           np.asarray(pns["freq_hz"]) * k, np.asarray(pns["std_mps2"]) * k,
+                           np.asarray(pns["walking"], bool),
                            np.where(np.isfinite(psi_p), psi_p, 0.0), psi_a, clean, interf, coef,
                            None if coef is not None else np.asarray(pns["speed_mps"], float))
         return inp, t_ns

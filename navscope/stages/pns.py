@@ -36,6 +36,12 @@ body FRD → NED attitude); never reads ``/truth/*`` or simulator settings.
    for the trunk), updated by the calibration epochs recognised in that class (none ⇒ its prior
    mean); profiles are stored and read per placement (``<profile>`` leg, ``<profile>.trunk``),
    a placement without a profile using its stored default.
+   **Stairs** (not in the thesis): inside the barometer stage's floor changes
+   (``block.products["baro"]["floor_changes_ns"]``) the walking speed is ``FREQ·stairs_going_m``
+   (:func:`estimators.pedestrian.speed_model.stair_speed_mps`: one tread per step), and those
+   samples are left out of the calibration; the level-walking model reads the stair gait as a
+   brisk walk (≈ 1.2 m/s while climbing at 0.5 m/s). ``feature_scale`` (product) is the ratio of
+   the stair speed to the model's there (1 elsewhere) for the hybrid's own speed model.
 5. **Walking direction**: constrained — device heading (``heading_source``, the attitude filter by
    default) + the constant device-to-walking offset, the circular mean of ``GPS course − device
    heading`` (device heading averaged over the feature window) at the reliable epochs with speed
@@ -151,6 +157,9 @@ class PnsStageSettings:
         "doc": "motion class: idle below this 2 s variance of |f| (m/s²)²"})
     motion_walking_variance_min_m2ps4: float = field(default=0.5, metadata={
         "doc": "motion class: walking above this 2 s variance (between: vehicle or unknown)"})
+    stairs_going_m: float = field(default=sm.STAIR_GOING_M, metadata={
+        "doc": "stair speed model: inside the barometer's floor changes the speed is the step "
+               "frequency × this tread depth (m; 0 = the level-walking model there too)"})
     log_rate_hz: float = field(default=10.0, metadata={
         "doc": "rate of the logged tracks, speed, features and walking direction"})
 
@@ -362,7 +371,7 @@ class PnsStage:
     """Pedestrian navigation (speed model + walking direction dead reckoning): ``/world/pns``."""
 
     name = "pns"
-    after = ("attitude", "spp")  # stages whose products it reads
+    after = ("attitude", "spp", "baro")  # stages whose products it reads
     Settings = PnsStageSettings
 
     def __init__(self, settings: PnsStageSettings):
@@ -564,7 +573,8 @@ class PnsStage:
             for c in np.unique(walk_cls):
                 sink.metric(f"/metrics/pns/placement_{pl.PLACEMENT_NAMES[int(c)]}_share",
                             float(np.mean(walk_cls == c)))
-        cal = self.calibrate(t_s, t0_ns, feats, freq, walking, gps, events, placement)
+        stairs = self.stairs(block, t_ns, walking)
+        cal = self.calibrate(t_s, t0_ns, feats, freq, walking & ~stairs, gps, events, placement)
         if cal is None:
             events.add(t0_ns, "pns: no speed calibration (no reliable GPS, no stored profile "
                        f"{s.profile!r}, pns.prior = none): no PNS track", "WARN")
@@ -581,6 +591,18 @@ class PnsStage:
         else:
             speed = cal.model.speed_mps(feats.mean_mps2, freq, feats.rms1_mps2)
         speed = np.where(walking & np.isfinite(speed), speed, 0.0)
+        scale = np.ones(t_ns.size)
+        if stairs.any():
+            v_stairs = sm.stair_speed_mps(freq[stairs], s.stairs_going_m)
+            v_stairs = np.where(np.isfinite(v_stairs), v_stairs, speed[stairs])
+            scale[stairs] = np.where(speed[stairs] > 0.1, v_stairs / np.maximum(speed[stairs],
+                                                                                0.1), 1.0)
+            events.add(int(t_ns[np.flatnonzero(stairs)[0]]), "pns: stair speed model on "
+                       f"{stairs.sum() / fs:.0f} s of walking (model {speed[stairs].mean():.2f}"
+                       f" → stairs {v_stairs.mean():.2f} m/s)", "INFO")
+            speed[stairs] = v_stairs
+        sink.metric("/metrics/pns/stairs_s", float(stairs.sum() / fs))
+        products.update(stairs=stairs, feature_scale=scale)
         if isinstance(cal.model, sm.LinearSpeedModel):
             coef = cal.model.coefficients
             sink.scalars("/pns/coefficients", [cal.end_ns], coef[None, :],
@@ -683,6 +705,14 @@ class PnsStage:
             n_c, e_c = positions["pns_constrained"]
             products["constrained_pos_ned_m"] = np.column_stack([n_c, e_c,
                                                                  np.full(n_c.size, np.nan)])
+
+    def stairs(self, block: Block, t_ns, walking) -> np.ndarray:
+        """Walking samples inside the barometer's floor changes (empty without the barometer
+        stage or with ``stairs_going_m`` 0)."""
+        baro = block.products.get("baro")
+        if self.settings.stairs_going_m <= 0 or baro is None:
+            return np.zeros(t_ns.size, bool)
+        return walking & sm.in_intervals(t_ns, baro.get("floor_changes_ns", []))
 
     def anchor(self, t_s, t0_ns, north, east, gps: GpsReference | None) -> tuple[float, float]:
         """Initial position (m, from the ENU origin): the translation that best fits the first
