@@ -56,3 +56,46 @@ def test_smoothed_track_beats_the_forward_filter_through_an_outage(model, tau_s)
     assert np.percentile(e_s, 95) <= np.percentile(e_f, 95)
     sigma = np.sqrt(sm.cov_ne_m2[:, 0, 0] + sm.cov_ne_m2[:, 1, 1])
     assert np.mean(e_s <= 3 * sigma) >= 0.9
+
+
+def test_time_reversed_state_flips_the_bias_rate_only():
+    from estimators.hybrid import HeadingSpeedState, PedestrianHybridEkf
+
+    cov = np.arange(36.0).reshape(6, 6)
+    cov = cov + cov.T
+    st = HeadingSpeedState(0.1, 0.002, -0.05, np.array([0.3, 0.4, 0.05]), cov)
+    rev = st.time_reversed()
+    assert (rev.bias_rad, rev.bias_rate_radps, rev.offset_rad) == (0.1, -0.002, -0.05)
+    sign = np.array([1, -1, 1, 1, 1, 1])
+    np.testing.assert_array_equal(rev.cov, cov * np.outer(sign, sign))
+    np.testing.assert_array_equal(rev.time_reversed().cov, cov)
+    ekf = PedestrianHybridEkf(HybridSettings(), (0.0, 0.0), np.array([0.2, 0.2, 0.2]),
+                              state=st)
+    assert (ekf.b, ekf.d, ekf.o) == (0.1, 0.002, -0.05)
+    np.testing.assert_array_equal(ekf.c, st.coefficients)
+    np.testing.assert_array_equal(ekf.P[2:8, 2:8], cov)
+    np.testing.assert_array_equal(ekf.state().cov, cov)
+
+
+def test_seeded_backward_run_bridges_an_outage_near_the_end():
+    """GPS for 200 s, a 70 s outage, then 30 s of GPS: the backward run alone has 30 s to
+    learn the heading drift and the speed coefficients before the outage; started from the
+    forward run's final states it bridges the outage from its end much better (measured over
+    seeds 0–5: backward max error 0.25–0.64 × the unseeded one, combined 3.6 → 2.9 m mean)."""
+    worst_ratio, combined = 0.0, {True: [], False: []}
+    for seed in range(6):
+        inp, epochs, north, east = _walk(seed, duration_s=300.0, outage=(200.0, 270.0),
+                                         tau_s=30.0)
+        s = HybridSettings()
+        fwd = run_hybrid(inp, s, epochs, 0, (north[0], east[0]))
+        assert fwd.final_state is not None
+        out = (inp.t_s > 200) & (inp.t_s < 270)
+        back = {}
+        for seeded in (True, False):
+            sm = smooth(inp, s, epochs, 0, fwd, seed_backward=seeded)
+            b = sm.backward
+            back[seeded] = np.hypot(b.north_m[::-1] - north, b.east_m[::-1] - east)[out].max()
+            combined[seeded].append(np.hypot(sm.north_m - north, sm.east_m - east)[out].max())
+        worst_ratio = max(worst_ratio, back[True] / back[False])
+    assert worst_ratio < 0.7, worst_ratio
+    assert np.mean(combined[True]) < 0.9 * np.mean(combined[False]), combined

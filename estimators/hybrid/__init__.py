@@ -4,6 +4,7 @@
 
 from estimators.hybrid.gps_quality import GpsEpoch, QualityMonitor, QualityRules
 from estimators.hybrid.loose_ped_ekf import (
+                                             HeadingSpeedState,
                                              HybridInputs,
                                              HybridResult,
                                              HybridSettings,
@@ -11,5 +12,5 @@ from estimators.hybrid.loose_ped_ekf import (
                                              run_hybrid,
 )
 
-__all__ = ["GpsEpoch", "QualityRules", "QualityMonitor", "HybridInputs", "HybridResult",
-           "HybridSettings", "PedestrianHybridEkf", "run_hybrid"]
+__all__ = ["GpsEpoch", "QualityRules", "QualityMonitor", "HeadingSpeedState", "HybridInputs",
+           "HybridResult", "HybridSettings", "PedestrianHybridEkf", "run_hybrid"]

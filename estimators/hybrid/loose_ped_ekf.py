@@ -353,6 +353,28 @@ class HybridInputs:
 
 
 @dataclass
+class HeadingSpeedState:
+    """The heading and speed-model states of the filter at one time: heading bias ``b`` (rad),
+    its rate ``d`` (rad/s), alignment-offset correction ``o`` (rad), coefficients (A s, B m,
+    C s) and their 6 × 6 covariance in that order (b, d, o, A, B, C). A filter started with it
+    (``run_hybrid(init_state=…)``) continues from them instead of its initial σ."""
+
+    bias_rad: float
+    bias_rate_radps: float
+    offset_rad: float
+    coefficients: np.ndarray
+    cov: np.ndarray
+
+    def time_reversed(self) -> HeadingSpeedState:
+        """The same states for a filter running backward in time: ``b``, ``o`` and the
+        coefficients are the same quantities, the bias rate changes sign."""
+        sign = np.array([1.0, -1.0, 1.0, 1.0, 1.0, 1.0])
+        return HeadingSpeedState(self.bias_rad, -self.bias_rate_radps, self.offset_rad,
+                                 np.array(self.coefficients, float),
+                                 np.asarray(self.cov, float) * np.outer(sign, sign))
+
+
+@dataclass
 class EpochRecord:
     t_ns: int
     index: int
@@ -382,6 +404,7 @@ class HybridResult:
     epochs: list
     heading_index: np.ndarray
     heading_innov_rad: np.ndarray
+    final_state: HeadingSpeedState | None = None
 
 
 class PedestrianHybridEkf:
@@ -389,7 +412,8 @@ class PedestrianHybridEkf:
     :meth:`heading_update` at their sample; ``P`` (``n × n``: 8, or 12 with the Gauss–Markov
     fix-error states) and the nominal states are public."""
 
-    def __init__(self, s: HybridSettings, pos_ne_m, coefficients=None, sigma_pos_m=None):
+    def __init__(self, s: HybridSettings, pos_ne_m, coefficients=None, sigma_pos_m=None,
+                 state: HeadingSpeedState | None = None):
         if s.gps_error_model not in GPS_ERROR_MODELS:
             raise ValueError(f"gps_error_model must be one of {GPS_ERROR_MODELS}, "
                              f"got {s.gps_error_model!r}")
@@ -408,6 +432,12 @@ class PedestrianHybridEkf:
         sig = np.r_[sp, sp, s.sigma_init_bias_rad, s.sigma_init_bias_rate_radps,
                     s.sigma_init_offset_rad, sc, np.ones(self.n - N_STATES)]
         self.P = np.diag(sig**2)
+        if state is not None:
+            self.b, self.d, self.o = state.bias_rad, state.bias_rate_radps, state.offset_rad
+            k = 8 if self.coef_free else 5
+            if self.coef_free:
+                self.c = np.asarray(state.coefficients, float).copy()
+            self.P[2:k, 2:k] = np.asarray(state.cov, float)[:k - 2, :k - 2]
         self.monitor = QualityMonitor(s.rules)
         self.coef_hist_t: list[float] = []
         self.coef_hist: list[np.ndarray] = []
@@ -415,6 +445,10 @@ class PedestrianHybridEkf:
         self._coef_buf = np.empty((0, 3))  # coef_hist as rows (grown by doubling)
         self.nis_fail_since: float | None = None  # first of consecutive NIS rejections (s)
         self.nis_fail_innov: list[np.ndarray] = []  # their innovations (m)
+
+    def state(self) -> HeadingSpeedState:
+        """The current heading and speed-model states (:class:`HeadingSpeedState`)."""
+        return HeadingSpeedState(self.b, self.d, self.o, self.c.copy(), self.P[2:8, 2:8].copy())
 
     # -- model --------------------------------------------------------------------------------
     def speed(self, f: np.ndarray, walking: np.ndarray, speed_given=None) -> np.ndarray:
@@ -654,13 +688,15 @@ def alignment_sigma_m(ep: GpsEpoch, s: HybridSettings) -> float:
 
 
 def run_hybrid(inp: HybridInputs, s: HybridSettings, epochs: list[GpsEpoch], t0_ns: int,
-               init_pos_ne_m=None) -> HybridResult:
+               init_pos_ne_m=None, init_state: HeadingSpeedState | None = None) -> HybridResult:
     """Batch run over the input samples (``t_s`` from ``t0_ns``). ``init_pos_ne_m``: start
     position (m; e.g. the PNS start) with σ ``sigma_init_pos_m``; None = start at the first
     epoch that passes the pre-filter rules (NaN positions before). Propagation steps start every
     ``step_s``, at every epoch's sample and every heading-aiding sample; the steps between two
     measurement samples run in one :func:`_propagate_steps` call (the same steps as
-    :meth:`PedestrianHybridEkf.propagate`)."""
+    :meth:`PedestrianHybridEkf.propagate`). ``init_state``: heading and speed-model states to
+    start from (e.g. another run's ``final_state``); the result's ``final_state`` holds them
+    at the last sample."""
     t = np.asarray(inp.t_s, float)
     K = t.size
     f = np.column_stack([inp.mean_mps2, inp.freq_hz, inp.std_mps2])
@@ -695,7 +731,7 @@ def run_hybrid(inp: HybridInputs, s: HybridSettings, epochs: list[GpsEpoch], t0_
     stepped = np.zeros(events.size, bool)
     ekf = None
     if init_pos_ne_m is not None and np.isfinite(init_pos_ne_m).all():
-        ekf = PedestrianHybridEkf(s, init_pos_ne_m, inp.coefficients)
+        ekf = PedestrianHybridEkf(s, init_pos_ne_m, inp.coefficients, state=init_state)
     by_index: dict[int, list[int]] = {}
     for j, k in enumerate(ep_idx.tolist()):
         by_index.setdefault(k, []).append(j)
@@ -711,7 +747,7 @@ def run_hybrid(inp: HybridInputs, s: HybridSettings, epochs: list[GpsEpoch], t0_
                     records.append(unaligned_record(ep, a, dec, inp.coefficients))
                     continue
                 ekf = PedestrianHybridEkf(s, ep.pos_ne_m, inp.coefficients,
-                                          alignment_sigma_m(ep, s))
+                                          alignment_sigma_m(ep, s), init_state)
             sp = speed_given[a] if speed_given is not None else 0.0
             rec = ekf.gps_epoch(ep, float(t[a]), f[a], bool(walking[a]), float(psi_p[a]),
                                 float(sp))
@@ -726,4 +762,5 @@ def run_hybrid(inp: HybridInputs, s: HybridSettings, epochs: list[GpsEpoch], t0_
                    east, psi_out, v_out, cov_out)
         stepped[i0:i1] = True
     return HybridResult(north[:K], east[:K], psi_out, v_out, events[stepped].astype(int),
-                        cov_out[stepped], records, np.asarray(h_idx, int), np.asarray(h_innov))
+                        cov_out[stepped], records, np.asarray(h_idx, int), np.asarray(h_innov),
+                        None if ekf is None else ekf.state())

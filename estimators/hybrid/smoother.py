@@ -17,6 +17,15 @@ errors, the fixes of the epoch samples and the process model. The two-filter cov
 indoor-walk seeds 18, 1 (300 s) and 0, 0.97 with ω = ½ on all three. Where only one filter has
 a position (before the forward alignment, after the backward one) it is used as is. The fix
 decisions, modes and innovations stay the forward filter's (the real-time logic).
+
+**Seeded backward run** (``seed_backward``, default): the backward run starts from the forward
+run's final heading-bias, bias-rate, offset and speed-coefficient states and their covariance
+(:class:`~estimators.hybrid.loose_ped_ekf.HeadingSpeedState`, the bias rate negated for the
+reversed time) instead of the initial σ, its position from the last fix as before. Otherwise a
+walk that ends soon after an outage leaves the backward run a few tens of seconds to learn the
+gyro drift and the coefficients before it enters the outage. The backward run is then no
+longer independent of the forward one; the ω = ½ covariance above does not assume it is.
+indoor-walk seeds 0–19 / 20–29: combined p95 4.95 → 4.76 m / 6.12 → 5.44 m.
 """
 
 from __future__ import annotations
@@ -98,13 +107,16 @@ class SmoothedTrack:
 
 
 def smooth(inp: HybridInputs, s: HybridSettings, epochs: list[GpsEpoch], t0_ns: int,
-           forward: HybridResult) -> SmoothedTrack:
+           forward: HybridResult, seed_backward: bool = True) -> SmoothedTrack:
     """The backward run (aligned at its first accepted fix, i.e. the walk's last) and its
-    combination with ``forward`` (:func:`run_hybrid` over the same inputs)."""
+    combination with ``forward`` (:func:`run_hybrid` over the same inputs). ``seed_backward``:
+    the backward run starts from the forward run's final heading and speed-model states
+    (module doc)."""
     n = np.asarray(inp.t_s).size
     t1_ns = t0_ns + int(round(float(inp.t_s[-1]) * 1e9))
+    seed = forward.final_state.time_reversed() if seed_backward and forward.final_state else None
     back = run_hybrid(reversed_inputs(inp), s, reversed_epochs(epochs, t0_ns, t1_ns), t0_ns,
-                      None)
+                      None, seed)
     x_b = np.column_stack([back.north_m, back.east_m])[::-1]
     p_b = covariance_per_sample(back, n)[::-1]
     x, p = combine(np.column_stack([forward.north_m, forward.east_m]),

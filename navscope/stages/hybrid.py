@@ -90,6 +90,9 @@ class HybridStageSettings:
         "doc": "replay: also run the filter backward over the reversed recording and combine "
                "the two by their covariances (two-filter smoother): /map/hybrid is the combined "
                "track, /map/hybrid_forward the forward (real-time) one"})
+    smoother_seeded: bool = field(default=True, metadata={
+        "doc": "smoother: the backward run starts from the forward run's final heading-bias, "
+               "offset and speed-coefficient states (false: from the initial σ)"})
     rule_hdop: bool = field(default=True, metadata={"doc": "reject fixes with HDOP >= hdop_max"})
     hdop_max: float = field(default=2.5, metadata={"doc": "HDOP threshold of rule_hdop"})
     rule_accuracy: bool = field(default=False, metadata={
@@ -330,7 +333,7 @@ class HybridStage:
         north, east, cov = res.north_m, res.east_m, None
         dec = max(1, int(round(1e9 / float(np.median(np.diff(t_ns))) / s.log_rate_hz)))
         if s.smoother:
-            sm = smooth(inp, fs, epochs, int(t_ns[0]), res)
+            sm = smooth(inp, fs, epochs, int(t_ns[0]), res, s.smoother_seeded)
             north, east, cov = sm.north_m, sm.east_m, sm.cov_ne_m2
             self._log_track(sink, "hybrid_forward", t_ns, res.north_m, res.east_m, origin, dec)
             sig = np.sqrt(sm.cov_ne_m2[::dec, 0, 0] + sm.cov_ne_m2[::dec, 1, 1])
