@@ -39,8 +39,9 @@ from navscope.source import Drop, load, open_recording  # noqa: E402
 from navscope.stages.basic import to_enu  # noqa: E402
 from navscope.stages.hybrid import HybridStage, HybridStageSettings  # noqa: E402
 
+# the barometer stays on: the PNS's stair speed model reads its floor changes
 FAST = ["spp.enabled=false", "receiver.enabled=false", "attitude.peers=false",
-        "attitude.single_gyro=false", "baro.enabled=false", "aiding.enabled=false"]
+        "attitude.single_gyro=false", "aiding.enabled=false"]
 STREAMS = {"gps": "AGPS-like /gps", "gps2": "HSGPS-like /gps2"}
 TARGETS = {"gps": (5.0, 10.0), "gps2": (8.0, 15.0)}  # p95, max (m)
 ABLATION = [("all rules (default)", {}),
