@@ -81,7 +81,7 @@ def test_seeded_backward_run_bridges_an_outage_near_the_end():
     """GPS for 200 s, a 70 s outage, then 30 s of GPS: the backward run alone has 30 s to
     learn the heading drift and the speed coefficients before the outage; started from the
     forward run's final states it bridges the outage from its end much better (measured over
-    seeds 0–5: backward max error 0.25–0.64 × the unseeded one, combined 3.6 → 2.9 m mean)."""
+    seeds 0–5: backward max error 0.25–0.64 × the unseeded one, combined 3.9 → 2.9 m mean)."""
     worst_ratio, combined = 0.0, {True: [], False: []}
     for seed in range(6):
         inp, epochs, north, east = _walk(seed, duration_s=300.0, outage=(200.0, 270.0),
