@@ -41,7 +41,12 @@ body FRD → NED attitude); never reads ``/truth/*`` or simulator settings.
    (:func:`estimators.pedestrian.speed_model.stair_speed_mps`: one tread per step), and those
    samples are left out of the calibration; the level-walking model reads the stair gait as a
    brisk walk (≈ 1.2 m/s while climbing at 0.5 m/s). ``feature_scale`` (product) is the ratio of
-   the stair speed to the model's there (1 elsewhere) for the hybrid's own speed model.
+   the stair speed to the model's there (1 elsewhere) for the hybrid's own speed model. Limit: a
+   street steep enough for a floor change (|v_z| > 0.15 m/s over ≥ 2 m, e.g. 12 % at 1.3 m/s)
+   is taken as stairs too (``stairs_going_m = 0`` switches the model off); the barometer cannot
+   tell the two apart, its 5 s average flattens the flights (rise per step measured
+   0.12–0.18 m on the simulator's 0.24 m risers; a 15 % street walked at 1.3 m/s rises
+   0.11 m per step).
 5. **Walking direction**: constrained — device heading (``heading_source``, the attitude filter by
    default) + the constant device-to-walking offset, the circular mean of ``GPS course − device
    heading`` (device heading averaged over the feature window) at the reliable epochs with speed
