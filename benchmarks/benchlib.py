@@ -135,6 +135,17 @@ def quiet_cli(args: list[str]) -> None:
         raise RuntimeError(f"navscope {' '.join(args)} failed (exit {rc})")
 
 
+def real_walk_mcap(workdir: Path) -> Path | None:
+    """walk_0827 imported into ``workdir`` (once, quietly) as ``walk_0827.mcap``; None without
+    ``../shared``."""
+    if not REAL_WALK.is_dir():
+        return None
+    mcap = Path(workdir) / "walk_0827.mcap"
+    if not mcap.exists():
+        quiet_cli(["import", str(REAL_WALK), "-o", str(mcap)])
+    return mcap
+
+
 def real_walk_outage(workdir: Path):
     """walk_0827 imported into ``workdir`` (once) with the issue-10 outage: 60 s of ``/gps`` cut
     in the middle of its fixes; NAV-PVT carries no HDOP, so ``/gps/quality`` (NaN HDOP, which
@@ -145,11 +156,9 @@ def real_walk_outage(workdir: Path):
 
     from navscope.source import load, open_recording
 
-    if not REAL_WALK.is_dir():
+    mcap = real_walk_mcap(workdir)
+    if mcap is None:
         return None
-    mcap = Path(workdir) / "walk_0827.mcap"
-    if not mcap.exists():
-        quiet_cli(["import", str(REAL_WALK), "-o", str(mcap)])
     rec = load(open_recording(mcap))  # all topics: the drop windows count from its start
     tf = (np.asarray(rec.columns["/gps/fix"]["stamp_ns"], np.int64) - rec.start_ns) / 1e9
     mid = 0.5 * (tf[0] + tf[-1])

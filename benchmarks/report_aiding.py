@@ -19,7 +19,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from benchlib import MetricSink
+from benchlib import REAL_WALK, MetricSink, real_walk_mcap
 
 from estimators.aiding import user_doppler as ud
 from navscope.cli import main as cli
@@ -30,7 +30,6 @@ from navscope.stages.attitude import AttitudeStage
 from navscope.stages.pns import PnsStage
 from navscope.stages.spp import SppStage
 
-REAL_WALK = Path(__file__).resolve().parents[2] / "shared/data/rtklibexplorer-gnss-imu/walk_0827"
 STAGES = [SppStage, AttitudeStage, PnsStage, AidingStage]  # run order of navscope.stages.ALL
 
 KEYS = ["user_doppler_err_p95_hz", "user_doppler_err_inst_p95_hz", "user_doppler_err_max_hz",
@@ -88,12 +87,10 @@ def real_walk(out: Path) -> None:
     """Sensor-predicted vs measured Doppler on the real walk (module docstring)."""
     import numpy as np
 
-    if not REAL_WALK.is_dir():
+    rec = real_walk_mcap(out)
+    if rec is None:
         print(f"## real walk: {REAL_WALK} absent, skipped")
         return
-    rec = out / "walk_0827.mcap"
-    if not rec.exists():
-        cli(["import", str(REAL_WALK), "-o", str(rec)])
     pipe = Pipeline(STAGES, {})
     pipe.stages.append(_Keep())
     pipe.run([load(open_recording(rec))], MetricSink())

@@ -47,7 +47,7 @@ from scipy import ndimage
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchlib import REAL_WALK, MetricSink, quiet_cli  # noqa: E402
+from benchlib import REAL_WALK, MetricSink, quiet_cli, real_walk_mcap  # noqa: E402
 
 from estimators import frames as fr  # noqa: E402
 from estimators.earth import geodetic_to_ned  # noqa: E402
@@ -385,12 +385,10 @@ def section_real(w, _seed):
     40 s of NAV-PVT), then the distance error over the rest and the 2-D error of the PNS track,
     dead-reckoned from the RTK position at the calibration end, against RTK. Reported, not
     tuned to."""
-    if not REAL_WALK.is_dir():
+    mcap = real_walk_mcap(w)
+    if mcap is None:
         print(f"\n## real walk_0827: skipped ({REAL_WALK} not present)")
         return
-    mcap = w / "walk_0827.mcap"
-    if not mcap.exists():
-        quiet_cli(["import", str(REAL_WALK), "-o", str(mcap)])
     _met, block = replay(mcap)
     pns = block.products["pns"]
     t0 = block.start_ns

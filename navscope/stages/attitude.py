@@ -55,6 +55,7 @@ from estimators import frames as fr
 from estimators.attitude import filter as af
 from estimators.attitude.leveling import initial_attitude_quat
 from estimators.attitude.magcal import (
+    field_dip_rad,
     fit_hard_iron_with_attitude,
     fit_iron_with_tilt,
     flags_to_intervals,
@@ -388,13 +389,12 @@ TILT_FIT_MAX_SAMPLES = 6000
 on long walks."""
 
 
-def _consistent_share(mag_cal, down_frd, total_T, dip_deg, settings: af.Settings) -> float:
+def _consistent_share(mag_cal, quat_wxyz, total_T, dip_deg, settings: af.Settings) -> float:
     """Share of samples whose calibrated field agrees with the reference within the interference
-    detector's tolerances (magnitude ratio, dip)."""
-    ok = np.isfinite(mag_cal).all(axis=1) & np.isfinite(down_frd).all(axis=1)
+    detector's tolerances (magnitude ratio, dip with the attitude ``quat_wxyz``)."""
+    ok = np.isfinite(mag_cal).all(axis=1) & np.isfinite(quat_wxyz).all(axis=1)
     norm = np.linalg.norm(mag_cal[ok], axis=1)
-    dip = np.degrees(np.arcsin(np.clip(np.einsum("ij,ij->i", mag_cal[ok], down_frd[ok])
-                                       / np.maximum(norm, 1e-30), -1.0, 1.0)))
+    dip = np.degrees(field_dip_rad(mag_cal[ok], quat_wxyz[ok]))
     good = ((np.abs(norm / total_T - 1.0) <= settings.interference_ratio_tol)
             & (np.abs(dip - dip_deg) <= settings.interference_dip_tol_deg))
     return float(good.mean()) if good.size else 0.0
@@ -429,8 +429,8 @@ def tilt_calibration(t_s, mag, tilt_quat_wxyz, cal: MagCalibration, total_T: flo
                                    "the turn fit stands")
     new = MagCalibration(np.asarray(fit.hard_iron_frd_T), np.asarray(fit.soft_iron_correction),
                          (float(t_s[0]), float(t_s[-1])), fit.residual_rms_T)
-    before = _consistent_share(cal.apply(m), down, total_T, dip_deg, settings)
-    after = _consistent_share(new.apply(m), down, total_T, dip_deg, settings)
+    before = _consistent_share(cal.apply(m), q, total_T, dip_deg, settings)
+    after = _consistent_share(new.apply(m), q, total_T, dip_deg, settings)
     if (1.0 - after) > (1.0 - s.tilt_calibration_min_gain) * (1.0 - before):
         return MagCalibration(note=f"tilt-aided calibration not better enough (field consistent "
                                    f"with the reference on {100 * after:.0f} % of the walk, "
