@@ -219,6 +219,76 @@ def test_gyro_tilt_ignores_a_transient_levelling_error_and_follows_a_slow_one():
     assert abs(p[np.searchsorted(t, 110.0)] - 2.0) < 0.05
 
 
+def _speed_profile(t):
+    """A car speeding up and slowing down between ≈ 3 and 15 m/s (m/s) and its rate (m/s²)."""
+    v = 9.0 + 4.0 * np.sin(2 * np.pi * t / 23.0) + 2.0 * np.sin(2 * np.pi * t / 9.0 + 1.0)
+    a = (4.0 * 2 * np.pi / 23.0 * np.cos(2 * np.pi * t / 23.0)
+         + 2.0 * 2 * np.pi / 9.0 * np.cos(2 * np.pi * t / 9.0 + 1.0))
+    return v, a
+
+
+@pytest.mark.parametrize("average_s, expected_s", [(1.0, 0.5), (0.0, 0.0), (0.4, 0.2)])
+def test_gnss_velocity_delay_is_found_from_the_accelerations(average_s, expected_s):
+    """A receiver whose speed is the mean over its last ``average_s`` (the simulator's receiver
+    averages over its 1 s epoch) reports the speed of half that before its time tag; the delay
+    is recovered from the along-track accelerations alone, through a slow acceleration error
+    (pitch, bias) and noise."""
+    from estimators.ins.along_track import estimate_gnss_velocity_delay
+
+    rng = np.random.default_rng(3)
+    t = np.arange(0.0, 300.0, 0.01)
+    v, a = _speed_profile(t)
+    a_meas = a + 0.1 * np.sin(2 * np.pi * t / 200.0) + 0.05 * rng.standard_normal(t.size)
+    gt = np.arange(2.0, 299.0, 1.0)
+    if average_s > 0:
+        n = int(round(average_s / 0.01))
+        vm = np.convolve(v, np.ones(n) / n, mode="full")[:t.size]  # trailing mean
+    else:
+        vm = v
+    gs = np.interp(gt, t, vm) + 0.02 * rng.standard_normal(gt.size)
+    est = estimate_gnss_velocity_delay(t, a_meas, gt, gs)
+    assert est == pytest.approx(expected_s, abs=0.04)
+    assert np.isnan(estimate_gnss_velocity_delay(t, a_meas, gt[:20], gs[:20]))
+
+
+def test_gyro_tilt_takes_the_roll_about_the_car_axis_from_the_accelerometers():
+    """A level car on a straight road whose attitude filter is 2° off in roll and 1° in pitch
+    (turns rotate a filter's roll error into pitch): the roll is pulled to the accelerometers'
+    down direction (τ 3 s) through speed changes (which tilt that direction about the lateral
+    axis only), the pitch still to the reference (τ 10 s); turning samples give no down."""
+    from estimators.frames import quat_multiply
+    from estimators.ins.along_track import gyro_tilt, straight_down_frd
+
+    t = np.arange(0.0, 60.0, 0.01)
+    g = 9.80665
+    _, a = _speed_profile(t)
+    accel = np.column_stack([a, np.zeros(t.size), np.full(t.size, -g)])  # level, FRD
+    gyro = np.zeros((t.size, 3))
+    r, p = np.radians(2.0) / 2, np.radians(1.0) / 2
+    q_err = quat_multiply(np.array([[np.cos(r), np.sin(r), 0.0, 0.0]]),
+                          np.array([[np.cos(p), 0.0, np.sin(p), 0.0]]))
+    q_ref = np.repeat(q_err, t.size, axis=0)
+    down = straight_down_frd(t, gyro, accel, g)
+    assert np.isfinite(down).all(axis=1).mean() > 0.99
+    out = gyro_tilt(t, q_ref, gyro, np.zeros(3), 10.0, 0, down, np.array([1.0, 0.0, 0.0]), 3.0)
+    d_body = np.column_stack([2 * (out[:, 1] * out[:, 3] - out[:, 0] * out[:, 2]),
+                              2 * (out[:, 2] * out[:, 3] + out[:, 0] * out[:, 1]),
+                              1 - 2 * (out[:, 1] ** 2 + out[:, 2] ** 2)])
+    roll = np.degrees(np.arctan2(d_body[:, 1], d_body[:, 2]))
+    pitch = np.degrees(np.arcsin(np.clip(-d_body[:, 0], -1, 1)))
+    late = t > 30.0
+    assert np.abs(roll[late]).max() < 0.05  # the accelerometers' level roll, not the 2°
+    assert np.abs(pitch[late] - 1.0).max() < 0.05  # the reference's pitch kept
+    without = gyro_tilt(t, q_ref, gyro, np.zeros(3), 10.0)
+    assert np.degrees(np.arctan2(2 * (without[-1, 2] * without[-1, 3] + without[-1, 0]
+                                      * without[-1, 1]), 1 - 2 * (without[-1, 1] ** 2
+                                                                  + without[-1, 2] ** 2))) \
+        == pytest.approx(2.0, abs=0.05)
+    turning = gyro.copy()
+    turning[:, 2] = np.radians(5.0)
+    assert np.isnan(straight_down_frd(t, turning, accel, g)).all()
+
+
 def test_heading_state_initialisation_and_zero_rate_update():
     ekf = te.TightEkf(te.TightSettings(), (0.76, 0.02, 150.0),
                       te.TightInit(0.76, 0.02, 150.0, speed_mps=0.0))
@@ -277,13 +347,13 @@ def test_a_doppler_pair_updates_the_heading_only_without_pseudoranges(use_pr):
     kinds, info = np.empty(2 * n, np.int64), np.empty(3)
     pitch_rad, heading_rad = 0.0, 0.2
 
-    def rows():
+    def rows(dv=0.0):
         return te._gnss_rows_nb(ekf.x, ekf.P, ekf._origin_arr, np.linalg.norm(sp - user, axis=1),
                                 sp, np.zeros((2, 3)), np.array([100.0, -300.0]),
                                 np.array([45.0, 45.0]), np.zeros(2), np.zeros(2), 2e5, pitch_rad,
                                 heading_rad, use_pr, False, ekf._iono_alpha, ekf._iono_beta,
                                 ekf.u_in, 0.0, True, ekf.heading_sigma_rad, ekf._gnss_prm, z, hh,
-                                H, R, kinds, info)
+                                H, R, kinds, info, dv)
 
     nr = rows()
     dop_rows = kinds[:nr] == 1
@@ -303,6 +373,13 @@ def test_a_doppler_pair_updates_the_heading_only_without_pseudoranges(use_pr):
         r_dop = (te.LAMBDA_L1_M * s.doppler_sigma_hz) ** 2 + model ** 2
         # (rtol: the filter's elevation/azimuth are of the Sagnac-rotated line of sight)
         np.testing.assert_allclose(R[:nr][kinds[:nr] == 1], r_dop, rtol=1e-4)
+    # a Doppler delay: the rows see the speed v − Δv (Δv the INS speed gained since), same H
+    h0, H0, pr0 = hh[:nr].copy(), H[:nr].copy(), z[:nr][~dop_rows].copy()
+    assert rows(1.5) == nr
+    alpha = H0[dop_rows, te.V_AT]
+    np.testing.assert_allclose(hh[:nr][dop_rows], h0[dop_rows] - 1.5 * alpha, atol=1e-9)
+    np.testing.assert_array_equal(H[:nr][dop_rows, te.V_AT], alpha)
+    np.testing.assert_array_equal(z[:nr][~dop_rows], pr0)
 
 
 def test_compiled_gnss_rows_match_the_numpy_models():
@@ -348,7 +425,7 @@ def test_compiled_gnss_rows_match_the_numpy_models():
     nr = te._gnss_rows_nb(ekf.x, ekf.P, ekf._origin_arr, pr, sp, sv, dop, cn0, clk, drf,
                           2e5, pitch, heading, True, True, ekf._iono_alpha, ekf._iono_beta,
                           ekf.u_in, ekf.accel_now, False, ekf.heading_sigma_rad, ekf._gnss_prm,
-                          z, hh, H, R, kinds, info)
+                          z, hh, H, R, kinds, info, 0.0)
     # numpy reference
     cb, v = ekf.x[te.CLK_BIAS], ekf.x[te.V_AT]
     ang = OMEGA_E_RADPS * (pr - cb) / C_MPS

@@ -11,6 +11,11 @@ Public API::
     MisalignmentEstimator().update(quat_wxyz_frd2ned, vel_ned_mps, yaw_rate_radps)
     mounting_azimuth(t_s, quat, gyro_frd, accel_frd, gnss_t_s, gnss_speed_mps)
         -> MountingAzimuth  (heading-independent azimuth of the car axis, causal)
+    speed_gained_mps(t_s, accel_along_mps2) -> (N,)  (∫ a dt from the first sample)
+    estimate_gnss_velocity_delay(t_s, accel_along_mps2, gnss_t_s, gnss_speed_mps) -> s
+    straight_down_frd(t_s, gyro_frd, accel_frd, gravity_mps2) -> (N, 3)  (NaN while turning)
+    gyro_tilt(t_s, quat, gyro_frd, gyro_bias_frd, tau_s, k0, down_frd, car_axis_frd,
+              roll_tau_s) -> (N, 4)
 
 Model (vehicle moving along its forward axis, lateral velocity neglected)::
 
@@ -244,7 +249,7 @@ def mounting_azimuth(t_s, quat_wxyz_frd2ned, gyro_frd_radps, accel_frd_mps2, gns
 
 
 @numba.njit(cache=True)
-def _gyro_tilt(t, q_ref, gyro, bias, gain_per_s, k0, out):
+def _gyro_tilt(t, q_ref, gyro, bias, gain_per_s, k0, down_acc, axis, roll_gain_per_s, out):
     for k in range(k0 + 1):
         for i in range(4):
             out[k, i] = q_ref[k, i]
@@ -260,24 +265,119 @@ def _gyro_tilt(t, q_ref, gyro, bias, gain_per_s, k0, out):
         dfy = 2.0 * (c * d + a * b)
         dfz = 1.0 - 2.0 * (b * b + c * c)
         g = gain_per_s * dt
-        # body rotation: gyro minus bias, plus g·(d_ref × d_prop) turning the tilt to the reference
-        rx = (gyro[k, 0] - bias[0]) * dt + g * (dfy * dcz - dfz * dcy)
-        ry = (gyro[k, 1] - bias[1]) * dt + g * (dfz * dcx - dfx * dcz)
-        rz = (gyro[k, 2] - bias[2]) * dt + g * (dfx * dcy - dfy * dcx)
+        # g·(d_ref × d_prop) turns the tilt to the reference
+        cx = g * (dfy * dcz - dfz * dcy)
+        cy = g * (dfz * dcx - dfx * dcz)
+        cz = g * (dfx * dcy - dfy * dcx)
+        if roll_gain_per_s > 0.0:
+            # the roll about the car axis u: from the accelerometers where they hold it (the
+            # reference's roll share of the correction removed)
+            ux, uy, uz = axis[k, 0], axis[k, 1], axis[k, 2]
+            r = cx * ux + cy * uy + cz * uz
+            cx -= r * ux
+            cy -= r * uy
+            cz -= r * uz
+            ax, ay, az = down_acc[k, 0], down_acc[k, 1], down_acc[k, 2]
+            if ax == ax:
+                gr = roll_gain_per_s * dt
+                r = ((ay * dcz - az * dcy) * ux + (az * dcx - ax * dcz) * uy
+                     + (ax * dcy - ay * dcx) * uz)
+                cx += gr * r * ux
+                cy += gr * r * uy
+                cz += gr * r * uz
+        rx = (gyro[k, 0] - bias[0]) * dt + cx
+        ry = (gyro[k, 1] - bias[1]) * dt + cy
+        rz = (gyro[k, 2] - bias[2]) * dt + cz
         w0, x0, y0, z0 = _quat_mul_rotvec(w0, x0, y0, z0, rx, ry, rz)
         out[k, 0], out[k, 1], out[k, 2], out[k, 3] = w0, x0, y0, z0
 
 
+def straight_down_frd(t_s, gyro_frd_radps, accel_frd_mps2, gravity_mps2: float,
+                      window_s: float = 0.5, max_yaw_rate_dps: float = 1.0,
+                      max_norm_error_mps2: float = 0.5) -> np.ndarray:
+    """Down direction (N, 3) in body FRD axes from the accelerometers, ``−f̄/|f̄|`` of the
+    ``window_s`` moving mean, where a car holds it about its own axis: not turning (mean
+    |ω_z| ≤ ``max_yaw_rate_dps``, so no centripetal acceleration) and ``||f̄| − g|`` ≤
+    ``max_norm_error_mps2``; NaN elsewhere. The car's along-track acceleration tilts this
+    vector about the lateral axis only, which a roll about the car axis does not see."""
+    t = np.asarray(t_s, float)
+    f = np.asarray(accel_frd_mps2, float)
+    n = max(1, int(round(window_s / max(np.median(np.diff(t)), 1e-6)))) if t.size > 1 else 1
+    box = np.ones(n) / n
+    fm = np.column_stack([np.convolve(f[:, i], box, mode="same") for i in range(3)])
+    wz = np.convolve(np.asarray(gyro_frd_radps, float)[:, 2], box, mode="same")
+    norm = np.linalg.norm(fm, axis=1)
+    ok = (np.abs(wz) <= math.radians(max_yaw_rate_dps)) \
+        & (np.abs(norm - gravity_mps2) <= max_norm_error_mps2)
+    down = -fm / np.where(norm > 0, norm, 1.0)[:, None]
+    down[~ok] = np.nan
+    return down
+
+
+def speed_gained_mps(t_s, accel_along_mps2) -> np.ndarray:
+    """The along-track speed gained since the first sample (N,), m/s: ``∫ a dt`` with sample
+    k's acceleration held over (t_k, t_{k+1}] (NaN accelerations count as 0)."""
+    t = np.asarray(t_s, float)
+    a = np.asarray(accel_along_mps2, float)
+    return np.concatenate([[0.0], np.cumsum(np.where(np.isfinite(a[:-1]), a[:-1], 0.0)
+                                            * np.diff(t))])
+
+
+def estimate_gnss_velocity_delay(t_s, accel_along_mps2, gnss_t_s, gnss_speed_mps,
+                                 max_delay_s: float = 1.0, step_s: float = 0.02,
+                                 max_gap_s: float = 1.5,
+                                 min_speed_mps: float = 2.0) -> float:
+    """Delay (s) of a receiver's velocity behind its time tag (a velocity averaged over the
+    epoch is that of half an epoch earlier; a tracking loop's lags a little), from the data:
+    the ``L`` in [0, ``max_delay_s``] that best matches the GNSS speed changes
+    ``s_k − s_{k−1}`` to the along-track INS acceleration integrated over ``(t_{k−1} − L,
+    t_k − L]``. Second differences of the residual remove the slow acceleration errors (pitch,
+    bias). NaN with fewer than 30 usable intervals."""
+    t = np.asarray(t_s, float)
+    gt = np.asarray(gnss_t_s, float)
+    gs = np.asarray(gnss_speed_mps, float)
+    cum = speed_gained_mps(t, accel_along_mps2)
+    dt = np.diff(gt)
+    ok = (dt > 0) & (dt <= max_gap_s) & np.isfinite(gs[1:]) & np.isfinite(gs[:-1]) \
+        & (np.minimum(gs[1:], gs[:-1]) >= min_speed_mps)
+    pair = ok[1:] & ok[:-1]  # consecutive intervals for the second difference
+    if pair.sum() < 30:
+        return float("nan")
+    ds = np.diff(gs)
+    best, best_cost = 0.0, np.inf
+    for lag in np.arange(0.0, max_delay_s + 1e-9, step_s):
+        ai = np.interp(gt - lag, t, cum)
+        r = ds - np.diff(ai)
+        cost = float(np.sum(np.diff(r)[pair] ** 2))
+        if cost < best_cost:
+            best, best_cost = float(lag), cost
+    return best
+
+
 def gyro_tilt(t_s, quat_wxyz, gyro_frd_radps, gyro_bias_frd_radps, tau_s: float,
-              k0: int = 0) -> np.ndarray:
+              k0: int = 0, down_frd=None, car_axis_frd=None,
+              roll_tau_s: float = 0.0) -> np.ndarray:
     """The attitude (N, 4) body FRD → NED propagated by the gyros from ``quat_wxyz[k0]`` and
     pulled towards the tilt of ``quat_wxyz`` with time constant ``tau_s`` (a complementary
     filter on the tilt: the reference's slow tilt, the gyros' fast one). A car's sustained
     accelerations tilt an accelerometer-levelled attitude by ``a/g`` for seconds, which the
-    along-track INS reads back as ``g·sin(pitch error)`` — the acceleration itself."""
+    along-track INS reads back as ``g·sin(pitch error)`` — the acceleration itself.
+
+    With ``roll_tau_s`` > 0, ``down_frd`` (N, 3; NaN where not valid, e.g.
+    :func:`straight_down_frd`) and ``car_axis_frd`` (N, 3) the roll about the car axis is pulled
+    to ``down_frd`` instead (time constant ``roll_tau_s``; gyro only where it is NaN): a turn
+    rotates a roll error into a pitch error, which the along-track INS integrates."""
     t = np.ascontiguousarray(t_s, float)
     q = np.ascontiguousarray(quat_wxyz, float)
     out = np.empty_like(q)
+    if roll_tau_s > 0.0 and down_frd is not None and car_axis_frd is not None:
+        down = np.ascontiguousarray(down_frd, float)
+        axis = np.ascontiguousarray(np.broadcast_to(car_axis_frd, (t.size, 3)), float)
+        roll_gain = 1.0 / roll_tau_s
+    else:
+        down = axis = np.zeros((1, 3))
+        roll_gain = 0.0
     _gyro_tilt(t, q, np.ascontiguousarray(gyro_frd_radps, float),
-               np.ascontiguousarray(gyro_bias_frd_radps, float), 1.0 / tau_s, int(k0), out)
+               np.ascontiguousarray(gyro_bias_frd_radps, float), 1.0 / tau_s, int(k0), down,
+               axis, roll_gain, out)
     return out

@@ -105,6 +105,14 @@ it. The IMU clock is not synchronised with GPS (offset ≤ 10 ms): the residual 
 a timing noise ``imu_sync_sigma_s`` (a uniform ±10 ms is 5.8 ms 1σ) that inflates the pseudorange
 noise by ``σ_t·v`` and the Doppler noise by ``σ_t·|a|``.
 
+Doppler delay: a receiver whose Doppler (and velocity) is the mean over its epoch, or the output
+of a tracking loop, reports the velocity of L = ``doppler_delay_s`` before the time tag (half
+the epoch for a mean). The Doppler rows then use the car direction ``u`` at ``t − L`` and the speed
+``v − Δv``, ``Δv = ∫_{t−L}^{t} (a − d̂_fb − g·ε̂) dt`` from the along-track INS: at 2 m/s² a 0.5 s
+delay is 1 m/s of Doppler speed error otherwise. (On urban-drive, whose receiver averages over its
+1 s epoch, the full 0.5 s gives the best speed but half of it the best positions: the vehicle
+stage passes ``doppler_delay_fraction`` × the estimated delay.)
+
 Unmodelled heading errors: the Doppler noise carries the along-track model error
 ``v·cos E cos θ sin(Az − ψ)·σ_ψ`` and the position process noise a cross-track random walk of
 density ``v·σ_ψ·√τ_ψ`` (``heading_tau_s``), with σ_ψ = ``heading_unknown_sigma_deg`` before the
@@ -140,7 +148,7 @@ from estimators.gnss.orbit import as_table, satellite_state, select_index_table,
 from estimators.gnss.raw_sim import ClockAllan, clock_process_noise_s2
 from estimators.gnss.time import C_MPS, F_L1_HZ, OMEGA_E_RADPS
 
-from .along_track import AlongTrackInputs
+from .along_track import AlongTrackInputs, speed_gained_mps
 
 _numba_cache.drop_stale(__file__, _pvt_kernel.__file__)  # the kernels call _pvt_kernel's
 
@@ -212,6 +220,7 @@ class TightSettings:
     heading_aid_sigma_deg: float = 5.0  # attitude-filter heading as a measurement of h
     heading_aid_interval_s: float = 20.0  # one aid per interval (its error is correlated)
     heading_consider_min_sigma_deg: float = 3.0  # floor of σ_h where h is a consider parameter
+    doppler_delay_s: float = 0.0  # the Dopplers' velocity is that of t_tag − this (module doc)
 
     def __post_init__(self):
         if self.measurements not in MEASUREMENT_SETS:
@@ -540,14 +549,15 @@ def _batch_update_nb(x, P, z, h, H, R, groups, gate, gnss, gate_sigma, rejected_
 @numba.njit(cache=True)
 def _gnss_rows_nb(x, P, origin, pr, sp, sv, dop, cn0, sclk, sdrift, tow, pitch, heading,
                   use_pr, iono, alpha_k, beta_k, u_in, accel_now, heading_ready, heading_sigma,
-                  gp, z, h, H, R, kinds, info):
+                  gp, z, h, H, R, kinds, info, dv):
     """Pseudorange/Doppler rows of :meth:`TightEkf.update_gnss` for the selected satellites
     (arrays of the epoch's selection): Sagnac-rotated geometry at the filter position, Klobuchar
     (``iono``) and Saastamoinen/Niell troposphere (:mod:`estimators.gnss._pvt_kernel`, the scalar
     forms of :mod:`estimators.gnss.atmosphere`). ``gp``: elevation mask (rad), pseudorange σ (m),
     Doppler σ (Hz), C/N0 reference, IMU sync σ (s), stationary speed, min α difference,
     geometry criterion (0/1). Fills z, h, H, R, kinds (rows) and ``info`` = (n_selected,
-    geometry_ok, alpha_spread); returns the number of rows."""
+    geometry_ok, alpha_spread); ``pitch``/``heading`` the car direction the Dopplers see, ``dv``
+    the INS speed gained since then (module doc: Doppler delay); returns the number of rows."""
     lat, lon, hgt = _ned_to_geodetic1(x[0], x[1], x[2], origin[0], origin[1], origin[2])
     sl, cl = math.sin(lat), math.cos(lat)
     so, co = math.sin(lon), math.cos(lon)
@@ -592,7 +602,7 @@ def _gnss_rows_nb(x, P, origin, pr, sp, sv, dop, cn0, sclk, sdrift, tow, pitch, 
         return 0
     cth, sth = math.cos(pitch), math.sin(pitch)
     u0, u1, u2 = cth * math.cos(heading), cth * math.sin(heading), -sth
-    v = x[V_AT]
+    v = x[V_AT] - dv
     nr = 0
     if use_pr:
         coef = np.empty(6)
@@ -951,8 +961,10 @@ class TightEkf:
         return float(lat), float(lon), float(h)
 
     def update_gnss(self, epoch: GnssEpoch, prns, pitch_rad: float, heading_rad: float,
-                    use_pseudorange: bool) -> dict:
-        """Pseudorange and Doppler update of the selected ``prns``; returns the decisions."""
+                    use_pseudorange: bool, doppler_dv_mps: float = 0.0) -> dict:
+        """Pseudorange and Doppler update of the selected ``prns`` (``pitch_rad``/``heading_rad``
+        the car direction the Dopplers see, ``doppler_dv_mps`` the INS speed gained since: module
+        doc, Doppler delay); returns the decisions."""
         s = self.settings
         info = {"n_selected": 0, "n_pr": 0, "n_dop": 0, "geometry_ok": False,
                 "alpha_spread": float("nan"), "n_gated": 0}
@@ -974,7 +986,7 @@ class TightEkf:
             float(epoch.tow_s), float(pitch_rad), float(heading_rad), bool(use_pseudorange),
             iono, self._iono_alpha, self._iono_beta, np.asarray(self.u_in, float),
             float(self.accel_now), bool(self.heading_ready), float(self.heading_sigma_rad),
-            self._gnss_prm, z, h, H, R, kinds, out)
+            self._gnss_prm, z, h, H, R, kinds, out, float(doppler_dv_mps))
         info["n_selected"] = int(out[0])
         if info["n_selected"] == 0:
             return info
@@ -1076,6 +1088,8 @@ def run_tight_ekf(t_s, inputs: AlongTrackInputs, epochs: list[GnssEpoch], select
                     int(np.searchsorted(ep_sorted, t_start_s, side="right")),
                     int(np.searchsorted(baro_t, t_start_s, side="right"))], np.int64)
     aid = np.asarray(heading_aid_rad, float) if heading_aid_rad is not None else None
+    # the along-track INS speed gained since each sample (Doppler delay, module doc)
+    cum_a = speed_gained_mps(t, a)
     last_aid = -np.inf
     aid_init = False  # the heading state was initialised by the aid, not by a GNSS course
     while True:
@@ -1092,8 +1106,14 @@ def run_tight_ekf(t_s, inputs: AlongTrackInputs, epochs: list[GnssEpoch], select
             ei = order[ist[2]]
             ist[2] += 1
             ekf.u_in = u[kidx]
-            pitch = math.asin(max(-1.0, min(1.0, ekf.tilt_along(u[kidx]) - u[kidx, 2])))
+            kd = kidx
+            if s.doppler_delay_s > 0.0:
+                kd = max(int(np.searchsorted(t, t[kidx] - s.doppler_delay_s)), 0)
+            pitch = math.asin(max(-1.0, min(1.0, ekf.tilt_along(u[kd]) - u[kd, 2])))
             heading = math.atan2(u[kidx, 1], u[kidx, 0])
+            heading_d = math.atan2(u[kd, 1], u[kd, 0])
+            dv = (cum_a[kidx] - cum_a[kd]) - (t[kidx] - t[kd]) * (
+                ekf.accel_feedback_mps2 + G_MPS2 * ekf.tilt_along(u[kidx]))
             if np.isfinite(course[ei]) and (not ekf.heading_ready or aid_init):
                 if aid_init:  # the first course after an initialisation by the aid
                     ekf.update_heading_aid(heading, float(course[ei]),
@@ -1102,7 +1122,8 @@ def run_tight_ekf(t_s, inputs: AlongTrackInputs, epochs: list[GnssEpoch], select
                 else:
                     ekf.init_heading(heading, float(course[ei]))
             heading -= ekf.x[HEAD]
-            info = ekf.update_gnss(epochs[ei], selected_prns[ei], pitch, heading, use_pr)
+            heading_d -= ekf.x[HEAD]
+            info = ekf.update_gnss(epochs[ei], selected_prns[ei], pitch, heading_d, use_pr, dv)
             e_sel[ei], e_pr[ei], e_dop[ei] = info["n_selected"], info["n_pr"], info["n_dop"]
             e_ok[ei], e_spread[ei] = info["geometry_ok"], info["alpha_spread"]
             e_gate[ei] = info["n_gated"]

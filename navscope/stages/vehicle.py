@@ -23,15 +23,23 @@ Pipeline (:func:`run_vehicle_navigation`, nothing reads ``/truth/*``):
    (:func:`estimators.ins.along_track.mounting_azimuth`: levelled specific force vs the GNSS
    speed change and speed × yaw rate, cumulative from the first GNSS epochs, causal), because
    the velocity-direction estimate absorbs the attitude filter's heading error into the body
-   axis; the SPP course while moving straight initialises the tight EKF's heading-error state;
+   axis; the SPP course while moving straight initialises the tight EKF's heading-error state.
+   The receiver's velocity delay behind its time tag
+   (:func:`estimators.ins.along_track.estimate_gnss_velocity_delay`: GNSS speed changes against
+   the along-track accelerations; a receiver averaging over its epoch reports the velocity of
+   half an epoch before) times the speed-change intervals of the mounting fit, and
+   ``doppler_delay_fraction`` of it enters the tight EKF's Doppler rows;
 3. along-track INS inputs (eq. 6.7–6.10) with the car axis and a tilt that the gyros carry
    through the car's accelerations (:func:`estimators.ins.along_track.gyro_tilt`, pulled to the
-   filter's tilt with ``tilt_gyro_tau_s``), the satellite selection, the tight EKF
-   (:func:`estimators.ins.tight_ekf.run_tight_ekf`, ZUPT at the attitude filter's rest flags, else
-   :func:`estimators.attitude.strapdown.detect_rest`; the car heading is the gyros', with the
-   attitude filter's own car heading as a periodic measurement of its error, ``heading_aid``)
-   with and without baro, the loose EKF (C-INS attitude initialised from the filter, ZUPT at
-   rest, NHC), the standalone INS.
+   filter's tilt with ``tilt_gyro_tau_s``; the roll about the car axis pulled instead to the
+   accelerometers' down direction while the car does not turn, ``roll_from_accel_tau_s``: the
+   attitude filter's roll error, on straight roads of urban-drive seed 0 1.6° RMS against 0.15°
+   for the accelerometers, becomes pitch error in the next turn), the satellite selection, the
+   tight EKF (:func:`estimators.ins.tight_ekf.run_tight_ekf`, ZUPT at the attitude filter's rest
+   flags, else :func:`estimators.attitude.strapdown.detect_rest`; the car heading is the gyros',
+   with the attitude filter's own car heading as a periodic measurement of its error,
+   ``heading_aid``) with and without baro, the loose EKF (C-INS attitude initialised from the
+   filter, ZUPT at rest, NHC), the standalone INS.
 
 The ionosphere: the broadcast Klobuchar α/β of ``/gnss/iono`` (LNAV page 18, CNAV type 30, a
 RINEX header, the simulator) unless the settings ``iono_alpha``/``iono_beta`` give them
@@ -63,9 +71,11 @@ from estimators.ins import strapdown_ned as sd
 from estimators.ins import tight_ekf as te
 from estimators.ins.along_track import (
     MisalignmentEstimator,
+    estimate_gnss_velocity_delay,
     gyro_tilt,
     integrate_along_track,
     mounting_azimuth,
+    straight_down_frd,
 )
 from estimators.sim.baro_model import standard_height_m
 from navscope.pipeline import Block
@@ -96,6 +106,19 @@ class VehicleSettings:
                "tilt with this time constant (s; 0 = the filter's tilt as it is). A car's "
                "sustained accelerations tilt the filter by a/g for seconds, which the along-track "
                "INS reads back as the acceleration itself"})
+    roll_from_accel_tau_s: float = field(default=3.0, metadata={
+        "doc": "roll of the along-track INS about the car axis: pulled to the accelerometers' "
+               "down direction while the car does not turn, with this time constant (s; 0 = "
+               "the attitude filter's roll through `tilt_gyro_tau_s`). A turn rotates a roll "
+               "error into a pitch error, which the INS integrates as an acceleration"})
+    gnss_velocity_delay_s: float = field(default=-1.0, metadata={
+        "doc": "the receiver's Dopplers and velocity are those of this long before the time "
+               "tag (s; half the epoch for a receiver that averages over its epoch); −1: "
+               "estimated from the GNSS speed changes against the along-track accelerations"})
+    doppler_delay_fraction: float = field(default=0.5, metadata={
+        "doc": "share of that delay the tight EKF's Doppler rows model (0: none). The whole "
+               "delay gives the best speed, half of it the best positions (urban-drive, 30 "
+               "seeds; docs/acceptance-report.md)"})
     heading_sigma_deg: float = field(default=3.3, metadata={
         "doc": "heading σ used as Doppler model noise and cross-track process noise when the "
                "tight filter's heading state is off (deg; 3.3° = the thesis's vehicle filter "
@@ -251,7 +274,17 @@ def run_vehicle_navigation(imu_t_s, gyro_frd_radps, accel_frd_mps2, raw: dict, e
     spd = np.linalg.norm(spp.vel_ned_mps, axis=1)
     after = spp.t_s >= t[k_att]
     qv = np.where(valid_q[:, None], q, np.array([1.0, 0, 0, 0]))
-    mount = mounting_azimuth(t, qv, gyro, accel, spp.t_s[after], spd[after])
+    g = float(normal_gravity_mps2(origin[0], origin[2]))
+    delay = s.gnss_velocity_delay_s
+    if delay < 0:  # estimated: GNSS speed changes against the along-track accelerations
+        x_axis = np.broadcast_to(np.array([1.0, 0.0, 0.0]), accel.shape)
+        delay = estimate_gnss_velocity_delay(t, _inputs_with_axes(qv, accel, g, x_axis)
+                                             .accel_along_mps2, spp.t_s, spd)
+        delay = 0.0 if not np.isfinite(delay) else delay
+        events.append((t_init, f"vehicle: GNSS velocity delay {delay:.2f} s behind the time "
+                               f"tag (estimated from the accelerations)", "INFO"))
+    t_vel = spp.t_s - delay  # the instants the GNSS velocities belong to
+    mount = mounting_azimuth(t, qv, gyro, accel, t_vel[after], spd[after])
     axis_t = np.asarray(axis_t)
     elev = np.array([math.asin(-float(np.clip(a[2], -1, 1))) for a in axis_v])
     az_t = np.concatenate([[-np.inf], mount.t_s[mount.ready]])
@@ -266,14 +299,15 @@ def run_vehicle_navigation(imu_t_s, gyro_frd_radps, accel_frd_mps2, raw: dict, e
                    f"vehicle: IMU-to-car misalignment azimuth {mis_deg[0]:.2f}° (acceleration "
                    f"fit over {int(mount.ready.sum())} GNSS epochs), elevation {mis_deg[1]:.2f}° "
                    f"from {mis.epochs_used} GNSS epochs", "INFO"))
-    g = float(normal_gravity_mps2(origin[0], origin[2]))
     qq = np.where(valid_q[:, None], q, np.array([1.0, 0, 0, 0]))
     if at_rest is None:
         at_rest = detect_rest(t, gyro, accel, gravity_mps2=g)
     if s.tilt_gyro_tau_s > 0.0:
         rest0 = np.asarray(at_rest, bool)[:k_att + 1]  # the rest before the filter's start
         bias = gyro[:k_att + 1][rest0].mean(axis=0) if rest0.sum() > 50 else np.zeros(3)
-        qq = gyro_tilt(t, qq, gyro, bias, s.tilt_gyro_tau_s, k_att)
+        down = straight_down_frd(t, gyro, accel, g) if s.roll_from_accel_tau_s > 0 else None
+        qq = gyro_tilt(t, qq, gyro, bias, s.tilt_gyro_tau_s, k_att, down, axes,
+                       s.roll_from_accel_tau_s)
     # the attitude filter's own car heading (before gyro_tilt, which carries the heading with
     # the gyros)
     heading_aid = _inputs_with_axes(
@@ -297,7 +331,8 @@ def run_vehicle_navigation(imu_t_s, gyro_frd_radps, accel_frd_mps2, raw: dict, e
                             heading_sigma_deg=s.heading_sigma_deg, iono_alpha=alpha,
                             iono_beta=beta, ins_speed_rate_hz=s.output_rate_hz,
                             heading_aid_sigma_deg=s.heading_aid_sigma_deg,
-                            heading_aid_interval_s=s.heading_aid_interval_s)
+                            heading_aid_interval_s=s.heading_aid_interval_s,
+                            doppler_delay_s=s.doppler_delay_fraction * delay)
     baro_h = None
     baro_offset = float("nan")
     if baro_t_s is not None and len(baro_t_s):
