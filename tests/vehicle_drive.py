@@ -175,17 +175,20 @@ def run_nav(sim, att, **settings):
     from navscope.stages.vehicle import VehicleSettings, run_vehicle_navigation
 
     settings.setdefault("loose", not settings)
+    # the entry keeps ``sim`` alive, so its id cannot be reused by another drive while cached
+    # (it was: a report over several seeds scored one drive's track against another's truth)
     key = (id(sim), tuple(sorted(settings.items())))
-    if key in _CACHE:
-        return _CACHE[key]
+    if key in _CACHE and _CACHE[key][0] is sim:
+        return _CACHE[key][1]
 
     s = VehicleSettings(iono_alpha=list(sim.nav.iono_alpha), iono_beta=list(sim.nav.iono_beta),
                         **settings)
-    _CACHE[key] = run_vehicle_navigation(
+    nav = run_vehicle_navigation(
         sim.imu_t_s, sim.imu.gyro_frd_radps, sim.imu.accel_frd_mps2, raw_inputs(sim),
         sim.nav.ephemerides, s, att.quat_wxyz, baro_t_s=sim.baro_t_s,
         baro_pressure_pa=sim.baro_pressure_pa, at_rest=att.at_rest)
-    return _CACHE[key]
+    _CACHE[key] = (sim, nav)
+    return nav
 
 
 def errors(sim, nav, t_s, lat, lon, h):
