@@ -251,6 +251,15 @@ def test_gnss_velocity_delay_is_found_from_the_accelerations(average_s, expected
     assert np.isnan(estimate_gnss_velocity_delay(t, a_meas, gt[:20], gs[:20]))
 
 
+def _roll_pitch_deg(q):
+    """Roll and pitch (deg) of body FRD → NED quaternions (N, 4), from the body down vector."""
+    from estimators.frames import quat_to_rotmat
+
+    d = quat_to_rotmat(q)[:, 2, :]  # NED down in body axes
+    return (np.degrees(np.arctan2(d[:, 1], d[:, 2])),
+            np.degrees(np.arcsin(np.clip(-d[:, 0], -1.0, 1.0))))
+
+
 def test_gyro_tilt_takes_the_roll_about_the_car_axis_from_the_accelerometers():
     """A level car on a straight road whose attitude filter is 2° off in roll and 1° in pitch
     (turns rotate a filter's roll error into pitch): the roll is pulled to the accelerometers'
@@ -271,19 +280,12 @@ def test_gyro_tilt_takes_the_roll_about_the_car_axis_from_the_accelerometers():
     down = straight_down_frd(t, gyro, accel, g)
     assert np.isfinite(down).all(axis=1).mean() > 0.99
     out = gyro_tilt(t, q_ref, gyro, np.zeros(3), 10.0, 0, down, np.array([1.0, 0.0, 0.0]), 3.0)
-    d_body = np.column_stack([2 * (out[:, 1] * out[:, 3] - out[:, 0] * out[:, 2]),
-                              2 * (out[:, 2] * out[:, 3] + out[:, 0] * out[:, 1]),
-                              1 - 2 * (out[:, 1] ** 2 + out[:, 2] ** 2)])
-    roll = np.degrees(np.arctan2(d_body[:, 1], d_body[:, 2]))
-    pitch = np.degrees(np.arcsin(np.clip(-d_body[:, 0], -1, 1)))
+    roll, pitch = _roll_pitch_deg(out)
     late = t > 30.0
     assert np.abs(roll[late]).max() < 0.05  # the accelerometers' level roll, not the 2°
     assert np.abs(pitch[late] - 1.0).max() < 0.05  # the reference's pitch kept
-    without = gyro_tilt(t, q_ref, gyro, np.zeros(3), 10.0)
-    assert np.degrees(np.arctan2(2 * (without[-1, 2] * without[-1, 3] + without[-1, 0]
-                                      * without[-1, 1]), 1 - 2 * (without[-1, 1] ** 2
-                                                                  + without[-1, 2] ** 2))) \
-        == pytest.approx(2.0, abs=0.05)
+    roll_without, _ = _roll_pitch_deg(gyro_tilt(t, q_ref, gyro, np.zeros(3), 10.0))
+    assert roll_without[-1] == pytest.approx(2.0, abs=0.05)
     turning = gyro.copy()
     turning[:, 2] = np.radians(5.0)
     assert np.isnan(straight_down_frd(t, turning, accel, g)).all()

@@ -1108,7 +1108,7 @@ def run_tight_ekf(t_s, inputs: AlongTrackInputs, epochs: list[GnssEpoch], select
             ekf.u_in = u[kidx]
             kd = kidx
             if s.doppler_delay_s > 0.0:
-                kd = max(int(np.searchsorted(t, t[kidx] - s.doppler_delay_s)), 0)
+                kd = int(np.searchsorted(t, t[kidx] - s.doppler_delay_s))
             pitch = math.asin(max(-1.0, min(1.0, ekf.tilt_along(u[kd]) - u[kd, 2])))
             heading = math.atan2(u[kidx, 1], u[kidx, 0])
             heading_d = math.atan2(u[kd, 1], u[kd, 0])
@@ -1121,7 +1121,6 @@ def run_tight_ekf(t_s, inputs: AlongTrackInputs, epochs: list[GnssEpoch], select
                     aid_init = False
                 else:
                     ekf.init_heading(heading, float(course[ei]))
-            heading -= ekf.x[HEAD]
             heading_d -= ekf.x[HEAD]
             info = ekf.update_gnss(epochs[ei], selected_prns[ei], pitch, heading_d, use_pr, dv)
             e_sel[ei], e_pr[ei], e_dop[ei] = info["n_selected"], info["n_pr"], info["n_dop"]

@@ -71,6 +71,7 @@ from estimators.ins import strapdown_ned as sd
 from estimators.ins import tight_ekf as te
 from estimators.ins.along_track import (
     MisalignmentEstimator,
+    along_track_inputs,
     estimate_gnss_velocity_delay,
     gyro_tilt,
     integrate_along_track,
@@ -277,12 +278,15 @@ def run_vehicle_navigation(imu_t_s, gyro_frd_radps, accel_frd_mps2, raw: dict, e
     g = float(normal_gravity_mps2(origin[0], origin[2]))
     delay = s.gnss_velocity_delay_s
     if delay < 0:  # estimated: GNSS speed changes against the along-track accelerations
-        x_axis = np.broadcast_to(np.array([1.0, 0.0, 0.0]), accel.shape)
-        delay = estimate_gnss_velocity_delay(t, _inputs_with_axes(qv, accel, g, x_axis)
-                                             .accel_along_mps2, spp.t_s, spd)
-        delay = 0.0 if not np.isfinite(delay) else delay
-        events.append((t_init, f"vehicle: GNSS velocity delay {delay:.2f} s behind the time "
-                               f"tag (estimated from the accelerations)", "INFO"))
+        delay = estimate_gnss_velocity_delay(t, along_track_inputs(qv, accel, g).accel_along_mps2,
+                                             spp.t_s, spd)
+        if np.isfinite(delay):
+            events.append((t_init, f"vehicle: GNSS velocity delay {delay:.2f} s behind the "
+                                   f"time tag (estimated from the accelerations)", "INFO"))
+        else:
+            delay = 0.0
+            events.append((t_init, "vehicle: GNSS velocity delay not estimated (too few "
+                                   "consecutive GNSS speeds while moving): 0 s", "INFO"))
     t_vel = spp.t_s - delay  # the instants the GNSS velocities belong to
     mount = mounting_azimuth(t, qv, gyro, accel, t_vel[after], spd[after])
     axis_t = np.asarray(axis_t)
